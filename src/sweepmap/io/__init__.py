@@ -1,0 +1,1 @@
+"""Reading, validating, writing and importing sessions (docs/session-format.md)."""

@@ -1,0 +1,1 @@
+"""Physics shared by the simulator and the processing (thesis chapter 4, section 5.1)."""

@@ -1,0 +1,1 @@
+"""The instrument simulator: scenarios, motion, sensors (``sweepmap simulate``)."""

@@ -1,0 +1,308 @@
+"""Named, time-stamped data containers shared by the reader, the simulator and the stages.
+
+Every container is a frozen dataclass of numpy arrays; shapes and units are given in each
+docstring. The simulator produces exactly these types, and the session reader reads the real
+instrument's logs into them. This module imports nothing from the package.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """Inertial samples in IMU axes.
+
+    Attributes
+    ----------
+    time : (N,) float, s
+    acc_i : (N, 3) float, m/s^2 -- specific force.
+    gyro_i : (N, 3) float, rad/s -- angular rate.
+    mag_i : (N, 3) float, uT, or None.
+    temperature : (N,) float, degC, or None.
+    """
+
+    time: FloatArray
+    acc_i: FloatArray
+    gyro_i: FloatArray
+    mag_i: FloatArray | None = None
+    temperature: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class DetectorData:
+    """Detector output after phase-sensitive detection.
+
+    Attributes
+    ----------
+    time : (N,) float, s
+    signal : (N,) complex, V -- ``re + i im`` at the head's main frequency.
+    carriers : dict of carrier frequency [Hz] -> (N,) complex, V -- multi-carrier channels
+        (``re_<hz>``, ``im_<hz>``); empty for a single-frequency detector.
+    """
+
+    time: FloatArray
+    signal: ComplexArray
+    carriers: dict[float, ComplexArray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RangeData:
+    """Ground-distance sensor readings.
+
+    Attributes
+    ----------
+    time : (N,) float, s
+    ranges : (N, K) float, m -- along each sensor's direction; NaN where there was no return.
+    """
+
+    time: FloatArray
+    ranges: FloatArray
+
+
+@dataclass(frozen=True)
+class InclinometerData:
+    """Dual-axis inclinometer: time (N,) s, pitch (N,) rad, roll (N,) rad."""
+
+    time: FloatArray
+    pitch: FloatArray
+    roll: FloatArray
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """Geo-reference of the site frame origin.
+
+    Attributes
+    ----------
+    latitude, longitude : float, rad (WGS 84)
+    altitude_m : float, m (ellipsoidal)
+    date : datetime.date or None -- for the geomagnetic field model.
+    azimuth : float, rad -- azimuth of +northing from true north, clockwise.
+    """
+
+    latitude: float
+    longitude: float
+    altitude_m: float = 0.0
+    date: _dt.date | None = None
+    azimuth: float = 0.0
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """Search head (session.toml ``[head]``); defaults are the ATMID's (thesis section 4.1).
+
+    Attributes
+    ----------
+    kind : "double-d"
+    diameter_m : float, m -- diameter of each D (semicircle radius = diameter / 2).
+    tx_turns, rx_turns : int
+    frequency_hz : float, Hz
+    tx_current_a : float, A (amplitude)
+    gain : float -- V of detector output per V of RX EMF.
+    phase : float, rad -- phase offset of the phase-sensitive detector.
+    tx_side, rx_side : str -- body half-plane holding each D ("+y", "-y", ...).
+    chord_axis : str -- body axis the flat sides are parallel to ("x").
+    overlap_m : float or None, m -- overlap of the two D's; None = computed for the null.
+    """
+
+    kind: str = "double-d"
+    diameter_m: float = 0.28
+    tx_turns: int = 17
+    rx_turns: int = 190
+    frequency_hz: float = 8170.0
+    tx_current_a: float = 0.5
+    gain: float = 1.0
+    phase: float = 0.0
+    tx_side: str = "+y"
+    rx_side: str = "-y"
+    chord_axis: str = "x"
+    overlap_m: float | None = None
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """IMU mounting (session.toml ``[imu]``).
+
+    Attributes
+    ----------
+    units : "si" or "counts"
+    lever_arm_b : (3,) float, m -- IMU origin from the coil centre, body axes.
+    quat_bi : (4,) float -- scalar-first rotation from IMU axes to body axes.
+    """
+
+    units: Literal["si", "counts"] = "si"
+    lever_arm_b: FloatArray = field(default_factory=lambda: np.zeros(3))
+    quat_bi: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+@dataclass(frozen=True)
+class RangeSensorConfig:
+    """Ground-distance sensor: position_b (3,) m and unit direction_b (3,), body axes."""
+
+    position_b: FloatArray
+    direction_b: FloatArray
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """A complex magnetic marker (markers.toml ``[[marker]]``; thesis section 5.1.3).
+
+    Attributes
+    ----------
+    id : str
+    code : str -- discs in the direction of ``axis``, the first at the tail ("FeAlFeAl").
+    disc_diameter_m, pitch_m : float, m
+    easting, northing : float, m -- centre of the row.
+    depth_m : float, m -- 0 = disc tops at ground level.
+    axis : float, rad -- direction of the row, counter-clockwise from +easting.
+    """
+
+    id: str
+    code: str
+    pitch_m: float
+    easting: float
+    northing: float
+    disc_diameter_m: float = 0.0094
+    depth_m: float = 0.0
+    axis: float = 0.0
+
+    @property
+    def discs(self) -> tuple[str, ...]:
+        """The disc materials in order, e.g. ``("Fe", "Al", "Fe", "Al")``."""
+        code, out = self.code, []
+        while code:
+            if code[:2] not in ("Fe", "Al"):
+                raise ValueError(f"marker {self.id!r}: code {self.code!r} is not made of Fe/Al")
+            out.append(code[:2])
+            code = code[2:]
+        return tuple(out)
+
+    def disc_positions_n(self) -> FloatArray:
+        """(K, 3) site positions of the disc centres [m], tail first."""
+        k = len(self.discs)
+        offsets = (np.arange(k) - (k - 1) / 2.0) * self.pitch_m
+        u = np.array([np.cos(self.axis), np.sin(self.axis)])
+        pos = np.empty((k, 3))
+        pos[:, 0] = self.easting + offsets * u[0]
+        pos[:, 1] = self.northing + offsets * u[1]
+        pos[:, 2] = -self.depth_m - DISC_THICKNESS_M / 2.0
+        return pos
+
+
+#: Thickness of a marker disc (a nail head) [m]; the thesis gives only the diameter.
+DISC_THICKNESS_M = 0.0015
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Contents of session.toml, in SI units and radians."""
+
+    kind: str
+    head: HeadConfig
+    imu: ImuConfig
+    range_sensors: tuple[RangeSensorConfig, ...] = ()
+    site: SiteConfig | None = None
+    calibration_file: str | None = None
+    format: str = "sweepmap-session/1"
+
+
+@dataclass(frozen=True)
+class TruthTrajectory:
+    """Coil-centre truth: time (N,) s, position_n (N, 3) m, quat_nb (N, 4) scalar-first."""
+
+    time: FloatArray
+    position_n: FloatArray
+    quat_nb: FloatArray
+
+
+@dataclass(frozen=True)
+class TruthTarget:
+    """A buried object of a simulated session (truth/targets.toml ``[[target]]``).
+
+    Attributes
+    ----------
+    id, kind, material : str
+    diameter_m : float, m -- equivalent sphere.
+    easting, northing : float, m
+    depth_m : float, m -- of the centre below upward = 0.
+    threat : bool
+    """
+
+    id: str
+    kind: str
+    material: str
+    diameter_m: float
+    easting: float
+    northing: float
+    depth_m: float
+    threat: bool
+
+
+@dataclass(frozen=True)
+class MarkerPasses:
+    """Truth marker passes: time (N,) s, marker_id (N,) str, speed (N,) m/s, height (N,) m,
+    lateral_offset (N,) m."""
+
+    time: FloatArray
+    marker_id: NDArray[np.str_]
+    speed: FloatArray
+    height: FloatArray
+    lateral_offset: FloatArray
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What a simulated session knows that a real one does not (``truth/``)."""
+
+    trajectory: TruthTrajectory
+    targets: tuple[TruthTarget, ...] = ()
+    marker_passes: MarkerPasses | None = None
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One problem found in the input: where it is and what it is.
+
+    ``row`` is the 0-based data row (header excluded), or None for a whole file or column.
+    """
+
+    severity: Literal["error", "warning"]
+    file: str
+    message: str
+    column: str | None = None
+    row: int | None = None
+
+    def __str__(self) -> str:
+        where = self.file
+        if self.column is not None:
+            where += f", column {self.column!r}"
+        if self.row is not None:
+            where += f", row {self.row}"
+        return f"{self.severity}: {where}: {self.message}"
+
+
+@dataclass(frozen=True)
+class Session:
+    """A whole session: configuration, streams, markers, reference passes and truth."""
+
+    path: Path | None
+    config: SessionConfig
+    imu: ImuData
+    detector: DetectorData | None
+    range: RangeData | None = None
+    inclinometer: InclinometerData | None = None
+    markers: tuple[MarkerSpec, ...] = ()
+    references: dict[str, Session] = field(default_factory=dict)
+    truth: Truth | None = None
+    findings: tuple[Finding, ...] = ()
