@@ -2,9 +2,10 @@
 
 Quaternions are scalar-first ``(w, x, y, z)`` (see :mod:`sweepmap.conventions`); scipy is
 scalar-last, so every crossing goes through :func:`to_scipy` / :func:`from_scipy`.
-Euler angles are the aerospace z-y-x sequence (yaw about site up, then pitch, then roll), with
-the body axes x forward, y left, z up: positive pitch lowers the nose (+x) ... see
-``docs/conventions.md`` for the sign table.
+Euler angles are the aerospace z-y-x sequence (yaw about site up, counter-clockwise from
++easting, then pitch about the new y, then roll about the new x). With the body axes x forward,
+y left, z up, positive pitch lowers the nose (+x) and positive roll raises the left side (+y);
+see ``docs/conventions.md``.
 """
 
 from __future__ import annotations

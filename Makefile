@@ -1,0 +1,34 @@
+# sweepmap: make demo | make test | make bench | make check | make install
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+DEMO   := demo-out
+
+.PHONY: install demo test bench check clean
+
+install: $(STAMP)
+
+# The venv holds exactly the tested versions: constraints.txt pins every package.
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+	touch $(STAMP)
+
+demo: install
+	$(BIN)/sweepmap simulate pinpoint --out $(DEMO)/session --seed 1 --overwrite
+	$(BIN)/sweepmap inspect $(DEMO)/session
+	$(BIN)/sweepmap process $(DEMO)/session --out $(DEMO)/results
+
+test: install
+	$(BIN)/python -m pytest -q -n 2
+
+bench: install
+	$(BIN)/python benchmarks/run.py --out BENCHMARKS.md
+
+check: install
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/mypy
+
+clean:
+	rm -rf $(VENV) $(DEMO) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,170 @@
+"""The ``sweepmap`` command line: simulate, inspect, import, process."""
+
+from __future__ import annotations
+
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from sweepmap import __version__
+
+app = typer.Typer(
+    name="sweepmap",
+    help="A handheld mine detector as a mapping instrument: simulate, inspect, import, process.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+err = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    return typer.Exit(code)
+
+
+@contextmanager
+def _progress(title: str) -> Iterator[callable]:  # type: ignore[valid-type]
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[step]}"),
+                  TimeElapsedColumn(), console=err, transient=True) as bar:
+        task = bar.add_task(title, total=1.0, step="")
+
+        def update(step: str, fraction: float) -> None:
+            bar.update(task, completed=fraction, step=step)
+
+        yield update
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"sweepmap {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """sweepmap command line."""
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[str, typer.Argument(help="Scenario TOML file or preset name (pinpoint, area-scan, calibration, lab-stand).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Session directory to write.")],
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    duration: Annotated[Optional[float], typer.Option(help="Override duration_s [s].")] = None,  # noqa: UP045
+    targets: Annotated[Optional[int], typer.Option(help="Override the number of random targets.")] = None,  # noqa: UP045
+    table_format: Annotated[str, typer.Option("--format", help="parquet or csv.")] = "parquet",
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing session directory.")] = False,
+) -> None:
+    """Simulate a session (with truth/) from a scenario."""
+    from sweepmap.io.session import SessionError
+    from sweepmap.sim.scenario import ScenarioError, load_scenario
+    from sweepmap.sim.simulate import simulate_to
+
+    if table_format not in ("parquet", "csv"):
+        raise _fail(f"--format must be parquet or csv, not {table_format!r}")
+    overrides: dict[str, object] = {}
+    if duration is not None:
+        if duration <= 0:
+            raise _fail("--duration must be positive")
+        overrides["duration_s"] = duration
+    if targets is not None:
+        overrides["count_targets"] = targets
+    try:
+        sc = load_scenario(scenario, seed=seed, **overrides)
+        if out.exists() and any(out.iterdir()) and not overwrite:
+            raise _fail(f"{out} exists and is not empty; use --overwrite to replace it")
+        with _progress(f"simulating {sc.name}") as update:
+            session = simulate_to(sc, out, table_format=table_format, overwrite=overwrite, progress=update)
+    except (ScenarioError, SessionError, FileExistsError) as exc:
+        raise _fail(str(exc)) from None
+    n_det = 0 if session.detector is None else len(session.detector.time)
+    console.print(
+        f"wrote [bold]{out}[/]: {sc.kind} '{sc.name}', {sc.duration_s:g} s, "
+        f"{len(session.imu.time)} IMU samples, {n_det} detector samples, "
+        f"{len(session.markers)} markers, {len(session.truth.targets) if session.truth else 0} targets, "
+        f"{len(session.references)} reference passes"
+    )
+
+
+@app.command()
+def inspect(session: Annotated[Path, typer.Argument(help="Session directory.")]) -> None:
+    """Summarise a session (durations, rates, gaps, value ranges) and list its findings."""
+    from sweepmap.io.inspect import inspect_session, render_inspect
+
+    report = inspect_session(session)
+    render_inspect(report, console)
+    if any(f.severity == "error" for f in report.findings):
+        raise typer.Exit(1)
+
+
+@app.command("import")
+def import_(
+    files: Annotated[list[Path], typer.Argument(help="Plain CSV or whitespace tables.")],
+    columns: Annotated[list[str], typer.Option("--columns", "-c", help="Comma-separated column names of each file, in file order (repeat once per file); 'skip' drops a column.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Session directory to write.")],
+    units: Annotated[str, typer.Option(help="si or counts.")] = "si",
+    kind: Annotated[str, typer.Option(help="calibration, survey or lab-stand.")] = "calibration",
+    rate: Annotated[Optional[float], typer.Option(help="Sample rate [Hz] for files without a time column.")] = None,  # noqa: UP045
+    time_scale: Annotated[float, typer.Option(help="Factor to seconds for time columns (1e-3 for ms).")] = 1.0,
+    delimiter: Annotated[Optional[str], typer.Option(help="Field separator (auto when absent).")] = None,  # noqa: UP045
+    skip_rows: Annotated[int, typer.Option(help="Lines to skip at the top of every file.")] = 0,
+) -> None:
+    """Turn plain tables (e.g. raw IMU counts) into a session."""
+    from sweepmap.io.importer import ImportError_, ImportNotice, import_tables
+
+    if len(columns) == 1 and len(files) > 1:
+        columns = columns * len(files)
+    if len(columns) != len(files):
+        raise _fail(f"{len(files)} files but {len(columns)} --columns lists: give one per file")
+    with warnings.catch_warnings(record=True) as notes:
+        warnings.simplefilter("always", ImportNotice)
+        try:
+            path = import_tables(files, [c.split(",") for c in columns], units, out, kind=kind,
+                                 rate_hz=rate, time_scale=time_scale, delimiter=delimiter,
+                                 skip_rows=skip_rows)
+        except (ImportError_, FileExistsError, OSError) as exc:
+            raise _fail(str(exc)) from None
+    for note in notes:
+        err.print(f"[yellow]note:[/] {note.message}", highlight=False)
+    console.print(f"wrote [bold]{path}[/]; check it with: sweepmap inspect {path}")
+
+
+@app.command()
+def process(
+    session: Annotated[Path, typer.Argument(help="Session directory.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")],
+) -> None:
+    """Run every available processing stage and write the outputs of docs/outputs.md."""
+    from sweepmap.io.session import SessionError
+    from sweepmap.pipeline import process as run
+
+    try:
+        with _progress("processing") as update:
+            result = run(session, out, progress=update)
+    except SessionError as exc:
+        raise _fail(f"{session} cannot be processed:\n{exc}") from None
+    for stage, status in result.stages.items():
+        colour = "green" if status == "done" else "yellow" if "not available" in status else "red"
+        console.print(f"  {stage:<12} [{colour}]{status}[/]")
+    n_warn = sum(f.severity == "warning" for f in result.findings)
+    console.print(f"wrote {out} ({', '.join(result.outputs + ['run.json'])}); {n_warn} warnings, "
+                  f"{result.seconds:.1f} s")
+
+
+def main() -> None:
+    """Entry point of the ``sweepmap`` script."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

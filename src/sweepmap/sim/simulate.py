@@ -1,0 +1,342 @@
+"""The instrument simulator: a scenario in, a :class:`~sweepmap.types.Session` out.
+
+The session holds exactly the types the real instrument's logs are read into, with
+``truth`` beside them; :func:`simulate_to` writes it in the session format, so
+simulate -> read round-trips. The physics (head, objects, soil, Earth) is the package's own
+:mod:`sweepmap.physics`, shared with the processing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sweepmap import rotations
+from sweepmap.conventions import MU0
+from sweepmap.physics import earth, head as headmod, soil as soilmod
+from sweepmap.sim import patterns, sensors
+from sweepmap.sim.motion import Trajectory, imu_kinematics
+from sweepmap.sim.scenario import Scenario, ScenarioError, TargetSpec
+from sweepmap.sim.targets import Part, marker_parts, random_targets, target_parts, truth_target
+from sweepmap.types import (
+    DetectorData,
+    ImuConfig,
+    ImuData,
+    MarkerPasses,
+    RangeData,
+    Session,
+    SessionConfig,
+    Truth,
+    TruthTrajectory,
+)
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+Progress = Callable[[str, float], None]
+
+#: Objects further than this (horizontally) from the coil centre contribute < 1e-5 of their
+#: peak signal to a 0.28 m head and are skipped.
+INFLUENCE_RADIUS_M = 0.7
+MAG_DISTORTION_MIN_DISTANCE_M = 0.02
+
+
+def _noop(step: str, fraction: float) -> None:
+    pass
+
+
+def _parts(scenario: Scenario, rng: np.random.Generator) -> tuple[list[TargetSpec], list[Part]]:
+    specs = list(scenario.targets) + random_targets(scenario.random_targets, rng,
+                                                    len(scenario.targets) + 1)
+    parts: list[Part] = []
+    for spec in specs:
+        try:
+            parts.extend(target_parts(spec))
+        except ValueError as exc:
+            raise ScenarioError(f"target {spec.id!r}: {exc}") from None
+    for marker in scenario.markers:
+        parts.extend(marker_parts(marker))
+    return specs, parts
+
+
+def detector_signal(
+    head: headmod.DoubleDHead, parts: list[Part], position_n: FloatArray, quat_nb: FloatArray,
+) -> ComplexArray:
+    """Noise-free detector output [V] of all parts for head poses (N,3), (N,4)."""
+    n = len(position_n)
+    out = np.zeros(n, dtype=complex)
+    r_bn = np.transpose(rotations.as_matrix(quat_nb), (0, 2, 1))
+    f = head.config.frequency_hz
+    for part in parts:
+        d_n = part.position_n - position_n
+        near = np.hypot(d_n[:, 0], d_n[:, 1]) < INFLUENCE_RADIUS_M
+        if not near.any():
+            continue
+        r = r_bn[near]
+        points_b = np.einsum("nij,nj->ni", r, d_n[near])
+        m_n = part.moment_n(f)
+        m_b = np.einsum("nij,jk,nlk->nil", r, m_n, r)
+        out[near] += headmod.response(head, points_b, m_b)
+    return out
+
+
+def _mag_distortion_n(parts: list[Part], b_earth_n: FloatArray, points_n: FloatArray) -> FloatArray:
+    """Static field [uT] of the dipoles that ferrous parts acquire in the Earth's field."""
+    out = np.zeros_like(points_n)
+    h_n = b_earth_n * 1e-6 / MU0
+    for part in parts:
+        if part.body.properties.mu_r <= 1.05:
+            continue
+        m = np.real(part.moment_n(1e-3)) @ h_n  # induced moment [A m^2] at DC
+        r = points_n - part.position_n
+        dist = np.maximum(np.linalg.norm(r, axis=1), MAG_DISTORTION_MIN_DISTANCE_M)
+        rhat = r / dist[:, None]
+        b = MU0 / (4 * math.pi) * (3 * (rhat @ m)[:, None] * rhat - m) / dist[:, None] ** 3
+        out += b * 1e6
+    return out
+
+
+def _marker_passes(traj: Trajectory, scenario: Scenario, t: FloatArray) -> MarkerPasses:
+    p = traj.position_n(t)
+    rows: list[tuple[float, str, float, float, float]] = []
+    for m in scenario.markers:
+        u = np.array([math.cos(m.axis), math.sin(m.axis)])
+        w = np.array([-u[1], u[0]])
+        d = p[:, :2] - [m.easting, m.northing]
+        along, lateral = d @ u, d @ w
+        idx = np.flatnonzero(np.sign(along[1:]) != np.sign(along[:-1]))
+        for k in idx:
+            frac = along[k] / (along[k] - along[k + 1])
+            lat = lateral[k] + frac * (lateral[k + 1] - lateral[k])
+            if abs(lat) > 0.2:
+                continue
+            tk = t[k] + frac * (t[k + 1] - t[k])
+            vk = traj.velocity_n(np.array([tk]))[0]
+            height = float(traj.position_n(np.array([tk]))[0, 2]) + m.depth_m
+            rows.append((tk, m.id, float(vk[:2] @ u), height, float(lat)))
+    rows.sort()
+    return MarkerPasses(
+        time=np.array([r[0] for r in rows]), marker_id=np.array([r[1] for r in rows], dtype=str),
+        speed=np.array([r[2] for r in rows]), height=np.array([r[3] for r in rows]),
+        lateral_offset=np.array([r[4] for r in rows]),
+    )
+
+
+def _range(scenario: Scenario, traj: Trajectory, soil: soilmod.SoilModel | None,
+           rng: np.random.Generator) -> RangeData | None:
+    cfg = scenario.range
+    if not cfg.enabled or not scenario.range_sensors:
+        return None
+    clock = sensors.ClockSpec(cfg.rate_hz, cfg.drift_ppm, cfg.jitter_s)
+    t = clock.sample_times(0.0, scenario.duration_s, rng)
+    p = traj.position_n(t)
+    r_nb = rotations.as_matrix(traj.quat_nb(t))
+    out = np.full((len(t), len(scenario.range_sensors)), np.nan)
+    for k, s in enumerate(scenario.range_sensors):
+        pos = p + np.einsum("nij,j->ni", r_nb, s.position_b)
+        d = np.einsum("nij,j->ni", r_nb, s.direction_b)
+        # first guess at the mean ground, then one refinement at the hit point
+        rng_m = pos[:, 2] / np.maximum(-d[:, 2], 1e-3)
+        if soil is not None:
+            for _ in range(2):
+                hit = pos + rng_m[:, None] * d
+                rng_m = (pos[:, 2] - soil.surface(hit[:, 0], hit[:, 1])) / np.maximum(-d[:, 2], 1e-3)
+        # vegetation patches return early (grass tops)
+        hit = pos + rng_m[:, None] * d
+        veg = soilmod.random_field(hit[:, 0], hit[:, 1], 1.0, 0.2, scenario.seed, 7)
+        in_veg = veg > _normal_quantile(1.0 - cfg.vegetation_fraction)
+        rng_m = rng_m - in_veg * cfg.vegetation_height_m * rng.uniform(0.3, 1.0, len(t))
+        rng_m = rng_m + rng.normal(0, cfg.noise_m, len(t))
+        bad = (d[:, 2] > -0.2) | (rng_m < cfg.min_m) | (rng_m > cfg.max_m)
+        # dropouts: bursts as a Poisson process
+        n_drop = rng.poisson(cfg.dropout_per_s * scenario.duration_s)
+        for start in rng.uniform(0, scenario.duration_s, n_drop):
+            bad |= (t >= start) & (t < start + rng.exponential(cfg.dropout_mean_s))
+        out[:, k] = np.where(bad, np.nan, rng_m)
+    return RangeData(t, out)
+
+
+def _normal_quantile(p: float) -> float:
+    from scipy.stats import norm
+
+    return float(norm.ppf(p))
+
+
+def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
+    """Simulate a session.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        From :func:`sweepmap.sim.scenario.load_scenario`.
+    progress : callable(step, fraction), optional
+        Called as the work goes on, for a progress display.
+
+    Returns
+    -------
+    Session
+        Streams, configuration, markers, reference passes and truth, ``path`` None.
+    """
+    say = progress or _noop
+    rng = np.random.default_rng(scenario.seed)
+    device_rng = np.random.default_rng(scenario.imu.device_seed)
+    pattern = str(scenario.motion.get("pattern", "pinpoint"))
+    if pattern not in patterns.PATTERNS:
+        raise ScenarioError(f"[motion] pattern = {pattern!r}; known: {sorted(patterns.PATTERNS)}")
+    params = {k: v for k, v in scenario.motion.items() if k != "pattern"}
+    say("motion", 0.0)
+    try:
+        traj = patterns.PATTERNS[pattern](params, scenario.duration_s, rng)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    imu_traj = traj
+    if scenario.kind == "lab-stand":  # the head is fixed; the object moves (see patterns.lab_stand)
+        yaw, pitch, roll = (float(a[0]) for a in rotations.to_euler(traj.quat_nb(np.array([0.0]))))
+        imu_traj = patterns.static(
+            {"position_m": [0.0, 0.0, 0.5], "yaw_deg": math.degrees(yaw),
+             "pitch_deg": math.degrees(pitch), "roll_deg": math.degrees(roll)},
+            scenario.duration_s, rng,
+        )
+
+    site = scenario.site
+    g_n = earth.gravity_n(site.latitude, site.altitude_m)
+    w_ie_true = earth.rotate_true_to_site(earth.earth_rate_n(site.latitude), site.azimuth)
+    b_true = earth.geomagnetic_field_n(site.latitude, site.longitude, site.altitude_m,
+                                       site.date) if site.date else np.array([0.0, 20.0, -45.0])
+    b_earth_n = earth.rotate_true_to_site(b_true, site.azimuth)
+
+    specs, parts = _parts(scenario, rng)
+    head = headmod.build_head(scenario.head)
+
+    # --- IMU -----------------------------------------------------------------------------------
+    say("imu", 0.1)
+    spec = sensors.IMU_PRESETS.get(scenario.imu.preset)
+    if spec is None:
+        raise ScenarioError(f"[imu] preset = {scenario.imu.preset!r}; known: {sorted(sensors.IMU_PRESETS)}")
+    imu_clock = sensors.ClockSpec(scenario.imu.rate_hz, scenario.imu.drift_ppm, scenario.imu.jitter_s)
+    t_imu = imu_clock.sample_times(0.0, scenario.duration_s, rng)
+    lever_b = np.asarray(scenario.imu.lever_arm_m, float)
+    quat_bi = rotations.quat_normalize(np.asarray(scenario.imu.rotation, float))
+    r_ib = rotations.as_matrix(quat_bi).T
+    kin = imu_kinematics(imu_traj, t_imu, lever_b, g_n, w_ie_true if scenario.imu.earth_rate else None)
+    f_i = kin.specific_force_b @ r_ib.T
+    w_i = kin.omega_b @ r_ib.T
+    acc_truth = sensors.draw_triad(spec.accelerometer, device_rng, rng)
+    gyro_truth = sensors.draw_triad(spec.gyroscope, device_rng, rng)
+    mag_truth = sensors.draw_triad(spec.magnetometer, device_rng, rng)
+    iron = sensors.draw_magnetometer(spec, device_rng)
+    acc, acc_sat = sensors.measure_triad(f_i, acc_truth, spec.accelerometer, scenario.imu.rate_hz, rng)
+    gyro, gyro_sat = sensors.measure_triad(w_i, gyro_truth, spec.gyroscope, scenario.imu.rate_hz, rng,
+                                           extra_bias=spec.gyroscope.g_sensitivity * f_i)
+    mag = None
+    if scenario.imu.magnetometer:
+        say("magnetometer", 0.2)
+        q_imu = imu_traj.quat_nb(t_imu)
+        r_nb = rotations.as_matrix(q_imu)
+        p_mag = imu_traj.position_n(t_imu) + np.einsum("nij,j->ni", r_nb, lever_b)
+        b_n = b_earth_n + _mag_distortion_n(parts, b_earth_n, p_mag)
+        b_i = np.einsum("ij,nkj,nk->ni", r_ib, r_nb, b_n)
+        b_i = b_i @ iron.soft_iron.T + iron.hard_iron
+        mag, _ = sensors.measure_triad(b_i, mag_truth, spec.magnetometer, scenario.imu.rate_hz, rng)
+    temperature = scenario.imu.temperature_c + 2.0 * (1 - np.exp(-t_imu / 120.0))
+    imu = ImuData(t_imu, acc, gyro, mag, temperature)
+
+    # --- detector ------------------------------------------------------------------------------
+    detector = None
+    dcfg = scenario.detector
+    if dcfg.enabled and scenario.kind != "calibration":
+        say("detector", 0.3)
+        clock = sensors.ClockSpec(dcfg.rate_hz, dcfg.drift_ppm, dcfg.jitter_s, dcfg.latency_s)
+        t_det = clock.sample_times(0.0, scenario.duration_s, rng)
+        pos = traj.position_n(t_det)
+        quat = traj.quat_nb(t_det)
+        chunks = np.array_split(np.arange(len(t_det)), max(1, len(t_det) // 5000))
+        clean = np.zeros(len(t_det), dtype=complex)
+        for i, idx in enumerate(chunks):
+            clean[idx] = detector_signal(head, parts, pos[idx], quat[idx])
+            say("detector", 0.3 + 0.5 * (i + 1) / len(chunks))
+        if scenario.soil is not None:
+            soil = replace(scenario.soil, seed=scenario.seed)
+            table = soilmod.SoilResponseTable.build(head)
+            _, pitch, roll = rotations.to_euler(quat)
+            clean += soilmod.soil_signal(table, soil, pos[:, 0], pos[:, 1], pos[:, 2], pitch, roll)
+        n = len(t_det)
+        drift = sensors.gauss_markov(rng, n, 1.0 / dcfg.rate_hz, dcfg.drift_v, dcfg.drift_correlation_s)
+        noisy = clean + drift[:, 0] + 1j * drift[:, 1]
+        noisy += rng.normal(0, dcfg.noise_v, n) + 1j * rng.normal(0, dcfg.noise_v, n)
+        re, _ = sensors.quantize_adc(noisy.real, dcfg.full_scale_v, dcfg.bits)
+        im, _ = sensors.quantize_adc(noisy.imag, dcfg.full_scale_v, dcfg.bits)
+        detector = DetectorData(t_det + dcfg.latency_s, re + 1j * im)
+
+    say("range", 0.85)
+    soil_for_range = replace(scenario.soil, seed=scenario.seed) if scenario.soil is not None else None
+    range_data = _range(scenario, traj, soil_for_range, rng) if scenario.kind != "calibration" else None
+
+    say("truth", 0.9)
+    truth = Truth(
+        trajectory=TruthTrajectory(t_imu, traj.position_n(t_imu), traj.quat_nb(t_imu)),
+        targets=tuple(truth_target(s) for s in specs),
+        marker_passes=_marker_passes(traj, scenario, t_imu) if scenario.markers else None,
+    )
+    config = SessionConfig(
+        kind=scenario.kind,
+        head=scenario.head,
+        imu=ImuConfig(units="si", lever_arm_b=lever_b, quat_bi=quat_bi),
+        range_sensors=scenario.range_sensors if range_data is not None else (),
+        site=site,
+    )
+    references = {}
+    for k, ref in enumerate(scenario.reference_passes):
+        references[str(ref.get("name", f"pass{k + 1}"))] = simulate(_reference_scenario(scenario, ref, k))
+    say("done", 1.0)
+    return Session(
+        path=None, config=config, imu=imu, detector=detector, range=range_data,
+        markers=scenario.markers, references=references, truth=truth,
+    )
+
+
+def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Scenario:
+    """A lab-stand pass from a ``[[reference_pass]]`` table of the parent scenario:
+    ``marker = "ID"`` (one of the parent's markers, re-centred at the origin) or
+    ``target = {kind, material, diameter_m, depth_m}``; ``speed_m_s``, ``height_m``,
+    ``lateral_offset_m``, ``duration_s``."""
+    from sweepmap.sim.scenario import TargetSpec as _T
+
+    markers: tuple = ()
+    targets: tuple = ()
+    if "marker" in ref:
+        found = [m for m in parent.markers if m.id == ref["marker"]]
+        if not found:
+            raise ScenarioError(f"[[reference_pass]] #{k}: no marker {ref['marker']!r}")
+        markers = (replace(found[0], easting=0.0, northing=0.0, axis=0.0),)
+    elif "target" in ref:
+        t = dict(ref["target"])  # type: ignore[call-overload]
+        targets = (_T(str(t.get("id", "REF")), str(t.get("kind", "sphere")), str(t.get("material", "chrome-steel")),
+                      float(t.get("diameter_m", 0.025)), 0.0, 0.0, float(t.get("depth_m", 0.0)),
+                      bool(t.get("threat", False))),)
+    else:
+        raise ScenarioError(f"[[reference_pass]] #{k}: needs 'marker' or 'target'")
+    speed = float(ref.get("speed_m_s", 0.2))  # type: ignore[arg-type]
+    duration = float(ref.get("duration_s", 0.8 / speed))  # type: ignore[arg-type]
+    motion = {"pattern": "lab-stand", "speed_m_s": speed, "height_m": float(ref.get("height_m", 0.09)),  # type: ignore[arg-type]
+              "lateral_offset_m": float(ref.get("lateral_offset_m", 0.0)),  # type: ignore[arg-type]
+              "start_m": -0.5 * speed * duration}
+    from sweepmap.sim.scenario import RandomTargets
+
+    return replace(parent, name=f"{parent.name}-ref{k + 1}", kind="lab-stand", duration_s=duration,
+                   seed=parent.seed * 1000 + k + 1, motion=motion, markers=markers, targets=targets,
+                   random_targets=RandomTargets(), reference_passes=(), soil=None)
+
+
+def simulate_to(scenario: Scenario, out: Path, table_format: str = "parquet", overwrite: bool = False,
+                progress: Progress | None = None) -> Session:
+    """Simulate and write the session directory ``out`` (with ``truth/``)."""
+    from sweepmap.io.session import write_session
+
+    session = simulate(scenario, progress)
+    write_session(session, out, table_format=table_format, overwrite=overwrite)
+    return session

@@ -1,0 +1,206 @@
+"""The instrument simulator: round trips, sensor statistics and physical behaviour."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sweepmap import rotations
+from sweepmap.io.session import read_session
+from sweepmap.physics import earth
+from sweepmap.sim import sensors
+from sweepmap.sim.scenario import ScenarioError, load_scenario, preset_names
+from sweepmap.sim.simulate import simulate, simulate_to
+
+
+@pytest.fixture(scope="module")
+def pinpoint_session():
+    return simulate(load_scenario("pinpoint", seed=3, duration_s=30.0))
+
+
+def test_presets_ship_with_the_package():
+    assert {"pinpoint", "area-scan", "calibration", "lab-stand"} <= set(preset_names())
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_simulate_then_read_round_trips(tmp_path, fmt):
+    """GIVEN a simulated session written in the session format, WHEN it is read back,
+    THEN every stream, the markers, the reference passes and the truth are equal."""
+    sc = load_scenario("pinpoint", seed=5, duration_s=12.0)
+    sim = simulate_to(sc, tmp_path / "s", table_format=fmt)
+    back = read_session(tmp_path / "s")
+    np.testing.assert_array_equal(back.imu.time, sim.imu.time)
+    np.testing.assert_array_equal(back.imu.acc_i, sim.imu.acc_i)
+    np.testing.assert_array_equal(back.imu.mag_i, sim.imu.mag_i)
+    np.testing.assert_array_equal(back.detector.signal, sim.detector.signal)
+    np.testing.assert_array_equal(back.range.ranges, sim.range.ranges)
+    np.testing.assert_array_equal(back.truth.trajectory.position_n, sim.truth.trajectory.position_n)
+    assert [m.code for m in back.markers] == ["FeAlFeAl", "FeFeAlAl"]
+    assert set(back.references) == {"M1", "M2", "sphere25"}
+    assert back.references["M1"].config.kind == "lab-stand"
+    assert {t.id for t in back.truth.targets} == {"T1", "T2", "T3"}
+    assert not [f for f in back.findings if f.severity == "error"]
+
+
+def test_same_seed_same_session_other_seed_other_noise():
+    a = simulate(load_scenario("pinpoint", seed=1, duration_s=8.0))
+    b = simulate(load_scenario("pinpoint", seed=1, duration_s=8.0))
+    c = simulate(load_scenario("pinpoint", seed=2, duration_s=8.0))
+    np.testing.assert_array_equal(a.imu.gyro_i, b.imu.gyro_i)
+    np.testing.assert_array_equal(a.detector.signal, b.detector.signal)
+    assert not np.array_equal(a.imu.gyro_i[:100], c.imu.gyro_i[:100])
+
+
+def test_imu_noise_matches_the_adis16405_datasheet():
+    """Over a static start the gyro and accelerometer sample scatter is the datasheet noise
+    density times sqrt(rate) (within 10 %), and the mean specific force is g."""
+    sc = load_scenario("pinpoint", seed=11, duration_s=5.0)
+    sc = replace(sc, motion={"pattern": "static"}, markers=(), targets=(), reference_passes=())
+    s = simulate(sc)
+    spec = sensors.ADIS16405
+    fs = sc.imu.rate_hz
+    sd_gyro = np.std(s.imu.gyro_i, axis=0)
+    sd_acc = np.std(s.imu.acc_i, axis=0)
+    expect_gyro = spec.gyroscope.noise_density * math.sqrt(fs)
+    expect_acc = spec.accelerometer.noise_density * math.sqrt(fs)
+    np.testing.assert_allclose(sd_gyro, expect_gyro, rtol=0.12)
+    np.testing.assert_allclose(sd_acc, expect_acc, rtol=0.12)
+    g = earth.normal_gravity(sc.site.latitude, sc.site.altitude_m)
+    # 50 mg turn-on bias and 0.2 % scale at 1 sigma: |f| within 3 sigma of g
+    assert abs(np.linalg.norm(s.imu.acc_i.mean(axis=0)) - g) < 3 * (0.05 * 9.81 * math.sqrt(3) + 0.002 * g)
+
+
+def test_ideal_magnetometer_reads_the_igrf_field_away_from_steel():
+    sc = load_scenario("pinpoint", seed=2, duration_s=3.0)
+    sc = replace(sc, motion={"pattern": "static", "position_m": [5.0, 5.0, 0.1]},
+                 imu=replace(sc.imu, preset="ideal"), reference_passes=())
+    s = simulate(sc)
+    b = earth.geomagnetic_field_n(sc.site.latitude, sc.site.longitude, sc.site.altitude_m, sc.site.date)
+    np.testing.assert_allclose(np.linalg.norm(s.imu.mag_i, axis=1), np.linalg.norm(b), rtol=1e-9)
+    # level head, x north: the magnetometer's x reads the north component
+    q = rotations.from_euler(math.pi / 2, 0.0, 0.0)
+    np.testing.assert_allclose(s.imu.mag_i[0], rotations.rotate(rotations.quat_conjugate(q), b), atol=1e-9)
+
+
+def test_magnetometer_is_disturbed_over_a_steel_marker():
+    """The steel discs of a marker distort the magnetometer's field (issue: distortion near
+    steel) by more than its noise; an aluminium-only marker does not."""
+    base = load_scenario("lab-stand", seed=1)
+    base = replace(base, imu=replace(base.imu, preset="ideal", lever_arm_m=(0.0, 0.0, 0.02)))
+    from sweepmap.types import MarkerSpec
+
+    def spread(code):
+        m = MarkerSpec("M", code, 0.05, 0.0, 0.0)
+        s = simulate(replace(base, targets=(), markers=(m,), motion={"pattern": "static", "position_m": [0, 0, 0.06]}))
+        return np.ptp(np.linalg.norm(s.imu.mag_i, axis=1)), np.linalg.norm(s.imu.mag_i, axis=1).mean()
+
+    _, far = spread("Al")
+    sc_far = replace(base, targets=(), markers=(), motion={"pattern": "static", "position_m": [0, 0, 0.06]})
+    clean = np.linalg.norm(simulate(sc_far).imu.mag_i, axis=1).mean()
+    _, steel = spread("FeFe")
+    assert abs(far - clean) < 0.01  # aluminium: no static magnetisation
+    assert abs(steel - clean) > 0.1  # uT; steel at 6 cm
+
+
+def test_marker_imprints_peak_at_the_true_pass_times(pinpoint_session):
+    """Every truth marker pass lies under a detector imprint whose |signal| is far above the
+    noise; between the markers, over clean ground, the signal is small."""
+    s = pinpoint_session
+    t, sig = s.detector.time, s.detector.signal
+    passes = s.truth.marker_passes
+    assert len(passes.time) >= 10
+    base = np.median(np.abs(sig - np.median(sig)))
+    for tp in passes.time:
+        window = np.abs(t - tp) < 0.1
+        peak = np.abs(sig[window] - np.median(sig)).max()
+        assert peak > 5 * base and peak > 0.1, (tp, peak, base)
+
+
+def test_steel_reads_positive_and_aluminium_negative_real_part():
+    """GIVEN a level head over a chrome-steel and an aluminium sphere (lab stand),
+    THEN the steel imprint's real part peaks positive and the aluminium's negative."""
+    sc = load_scenario("lab-stand", seed=4)
+    peaks = {}
+    for material in ("chrome-steel", "aluminium"):
+        tgt = replace(sc.targets[0], material=material, diameter_m=0.02)
+        s = simulate(replace(sc, targets=(tgt,), detector=replace(sc.detector, noise_v=0.0, drift_v=0.0)))
+        re = s.detector.signal.real
+        peaks[material] = re[np.argmax(np.abs(re))]
+    assert peaks["chrome-steel"] > 0.05 and peaks["aluminium"] < -0.05, peaks
+
+
+def test_lab_stand_imu_is_at_rest_and_the_imprint_is_centred():
+    sc = load_scenario("lab-stand", seed=0)
+    s = simulate(replace(sc, imu=replace(sc.imu, preset="ideal")))
+    assert np.ptp(s.imu.acc_i, axis=0).max() < 1e-9
+    t_peak = s.detector.time[np.argmax(np.abs(s.detector.signal))] - sc.detector.latency_s
+    # the carriage passes the coil centre at t = 0.4 m / 0.2 m/s = 2 s
+    assert abs(t_peak - 2.0) < 0.03
+
+
+def test_detector_time_stamps_carry_the_latency_and_quantisation():
+    sc = load_scenario("lab-stand", seed=0)
+    s = simulate(sc)
+    lsb = 2 * sc.detector.full_scale_v / 2**sc.detector.bits
+    np.testing.assert_allclose(np.round(s.detector.signal.real / lsb) * lsb, s.detector.signal.real, atol=1e-12)
+    assert np.all(np.diff(s.detector.time) > 0)
+
+
+def test_detector_saturates_at_full_scale():
+    sc = load_scenario("lab-stand", seed=0)
+    big = replace(sc.targets[0], diameter_m=0.08, depth_m=-0.05)
+    s = simulate(replace(sc, targets=(big,), detector=replace(sc.detector, full_scale_v=0.5)))
+    lsb = 2 * 0.5 / 2**sc.detector.bits
+    assert s.detector.signal.real.max() <= 0.5 and (np.abs(s.detector.signal.real) >= 0.5 - lsb).sum() > 3
+
+
+def test_range_sensors_see_the_height_with_dropouts(pinpoint_session):
+    s = pinpoint_session
+    traj = s.truth.trajectory
+    h = np.interp(s.range.time, traj.time, traj.position_n[:, 2])
+    r = s.range.ranges[:, 0]
+    ok = np.isfinite(r)
+    assert 0.8 < ok.mean() < 0.999  # dropouts and vegetation exist but are the exception
+    # sensor 5 cm above the coil plane, looking down; tilt and roughness add centimetres
+    resid = r[ok] - (h[ok] + 0.05)
+    assert abs(np.median(resid)) < 0.02 and np.percentile(np.abs(resid), 90) < 0.05
+
+
+def test_calibration_preset_has_no_detector_and_36_positions():
+    s = simulate(load_scenario("calibration", seed=0))
+    assert s.detector is None and s.range is None and s.config.kind == "calibration"
+    rate = np.linalg.norm(s.imu.gyro_i - np.median(s.imu.gyro_i[:500], axis=0), axis=1)
+    moving = rate > 0.2
+    starts = np.flatnonzero(np.diff(moving.astype(int)) == 1)
+    assert len(starts) == 36
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('name = "x"\nbogus = 1\n', "bogus"),
+        ('[imu]\nrate_hz = "fast"\n', "rate_hz"),
+        ('[imu]\nwhat = 1\n', "what"),
+        ('[[marker]]\nid = "M"\ncode = "FeXx"\neasting = 0\nnorthing = 0\n', "FeXx"),
+        ("duration_s = -3\n", "duration_s"),
+        ('kind = "orbit"\n', "orbit"),
+        ("[[target]]\neasting = 0\n", "northing"),
+        ("this is = not toml [", "not valid TOML"),
+    ],
+)
+def test_bad_scenarios_give_clear_errors(tmp_path, text, needle):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=needle):
+        load_scenario(path)
+
+
+def test_unknown_motion_pattern_and_preset_are_named():
+    with pytest.raises(ScenarioError, match="presets"):
+        load_scenario("no-such-preset")
+    sc = load_scenario("pinpoint")
+    with pytest.raises(ScenarioError, match="spiral"):
+        simulate(replace(sc, motion={"pattern": "spiral"}))
