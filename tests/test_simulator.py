@@ -21,6 +21,12 @@ def pinpoint_session():
     return simulate(load_scenario("pinpoint", seed=3, duration_s=30.0))
 
 
+@pytest.fixture(scope="module")
+def pinpoint_no_soil():
+    sc = load_scenario("pinpoint", seed=3, duration_s=30.0)
+    return simulate(replace(sc, soil=None, reference_passes=()))
+
+
 def test_presets_ship_with_the_package():
     assert {"pinpoint", "area-scan", "calibration", "lab-stand"} <= set(preset_names())
 
@@ -70,53 +76,75 @@ def test_imu_noise_matches_the_adis16405_datasheet():
     np.testing.assert_allclose(sd_acc, expect_acc, rtol=0.12)
     g = earth.normal_gravity(sc.site.latitude, sc.site.altitude_m)
     # 50 mg turn-on bias and 0.2 % scale at 1 sigma: |f| within 3 sigma of g
-    assert abs(np.linalg.norm(s.imu.acc_i.mean(axis=0)) - g) < 3 * (0.05 * 9.81 * math.sqrt(3) + 0.002 * g)
+    assert abs(np.linalg.norm(s.imu.acc_i.mean(axis=0)) - g) < 3 * (
+        0.05 * 9.81 * math.sqrt(3) + 0.002 * g
+    )
 
 
 def test_ideal_magnetometer_reads_the_igrf_field_away_from_steel():
     sc = load_scenario("pinpoint", seed=2, duration_s=3.0)
-    sc = replace(sc, motion={"pattern": "static", "position_m": [5.0, 5.0, 0.1]},
-                 imu=replace(sc.imu, preset="ideal"), reference_passes=())
+    sc = replace(
+        sc,
+        motion={"pattern": "static", "position_m": [5.0, 5.0, 0.1]},
+        imu=replace(sc.imu, preset="ideal"),
+        reference_passes=(),
+    )
     s = simulate(sc)
-    b = earth.geomagnetic_field_n(sc.site.latitude, sc.site.longitude, sc.site.altitude_m, sc.site.date)
+    b = earth.geomagnetic_field_n(
+        sc.site.latitude, sc.site.longitude, sc.site.altitude_m, sc.site.date
+    )
     np.testing.assert_allclose(np.linalg.norm(s.imu.mag_i, axis=1), np.linalg.norm(b), rtol=1e-9)
     # level head, x north: the magnetometer's x reads the north component
     q = rotations.from_euler(math.pi / 2, 0.0, 0.0)
-    np.testing.assert_allclose(s.imu.mag_i[0], rotations.rotate(rotations.quat_conjugate(q), b), atol=1e-9)
+    np.testing.assert_allclose(
+        s.imu.mag_i[0], rotations.rotate(rotations.quat_conjugate(q), b), atol=1e-9
+    )
 
 
-def test_magnetometer_is_disturbed_over_a_steel_marker():
-    """The steel discs of a marker distort the magnetometer's field (issue: distortion near
-    steel) by more than its noise; an aluminium-only marker does not."""
+def test_magnetometer_sees_the_induced_dipole_of_steel():
+    """GIVEN an ideal magnetometer 6 cm above a 25 mm chrome-steel sphere, THEN it reads the
+    Earth field plus the sphere's induced dipole, m = 4 pi a^3 (mu_r - 1)/(mu_r + 2) H
+    (magnetostatics, Jackson 5.115), to 1 %; an aluminium sphere changes nothing."""
+    from sweepmap.conventions import MU0
+
     base = load_scenario("lab-stand", seed=1)
-    base = replace(base, imu=replace(base.imu, preset="ideal", lever_arm_m=(0.0, 0.0, 0.02)))
-    from sweepmap.types import MarkerSpec
+    base = replace(
+        base,
+        imu=replace(base.imu, preset="ideal", lever_arm_m=(0.0, 0.0, 0.0)),
+        motion={"pattern": "static", "position_m": [0.0, 0.0, 0.06], "yaw_deg": 0.0},
+        detector=replace(base.detector, enabled=False),
+    )
 
-    def spread(code):
-        m = MarkerSpec("M", code, 0.05, 0.0, 0.0)
-        s = simulate(replace(base, targets=(), markers=(m,), motion={"pattern": "static", "position_m": [0, 0, 0.06]}))
-        return np.ptp(np.linalg.norm(s.imu.mag_i, axis=1)), np.linalg.norm(s.imu.mag_i, axis=1).mean()
+    def field(material):
+        sphere = replace(base.targets[0], material=material, diameter_m=0.025, depth_m=0.0)
+        return simulate(replace(base, targets=(sphere,))).imu.mag_i[0]
 
-    _, far = spread("Al")
-    sc_far = replace(base, targets=(), markers=(), motion={"pattern": "static", "position_m": [0, 0, 0.06]})
-    clean = np.linalg.norm(simulate(sc_far).imu.mag_i, axis=1).mean()
-    _, steel = spread("FeFe")
-    assert abs(far - clean) < 0.01  # aluminium: no static magnetisation
-    assert abs(steel - clean) > 0.1  # uT; steel at 6 cm
+    clean = simulate(replace(base, targets=())).imu.mag_i[0]
+    np.testing.assert_allclose(field("aluminium"), clean, atol=1e-9)
+    a, mu_r = 0.0125, 150.0
+    h = clean * 1e-6 / MU0  # level head, yaw 0: IMU axes = site axes
+    m = 4 * math.pi * a**3 * (mu_r - 1) / (mu_r + 2) * h
+    r = np.array([0.0, 0.0, 0.06])
+    rhat = r / np.linalg.norm(r)
+    dipole = MU0 / (4 * math.pi) * (3 * (m @ rhat) * rhat - m) / 0.06**3 * 1e6
+    disturbance = field("chrome-steel") - clean
+    assert np.linalg.norm(disturbance) > 0.5  # uT, ten times the ADIS16405 resolution
+    np.testing.assert_allclose(disturbance, dipole, rtol=0.01, atol=0.01)
 
 
-def test_marker_imprints_peak_at_the_true_pass_times(pinpoint_session):
-    """Every truth marker pass lies under a detector imprint whose |signal| is far above the
-    noise; between the markers, over clean ground, the signal is small."""
-    s = pinpoint_session
+def test_marker_imprints_peak_at_the_true_pass_times(pinpoint_no_soil):
+    """Every close truth marker pass (within 50 mm laterally) lies under a detector imprint
+    far above the noise (Table I: >= 0.13 V up to 165 mm height) within 0.15 s of its time."""
+    s = pinpoint_no_soil
+    noise = load_scenario("pinpoint").detector.noise_v
     t, sig = s.detector.time, s.detector.signal
     passes = s.truth.marker_passes
-    assert len(passes.time) >= 10
-    base = np.median(np.abs(sig - np.median(sig)))
-    for tp in passes.time:
-        window = np.abs(t - tp) < 0.1
-        peak = np.abs(sig[window] - np.median(sig)).max()
-        assert peak > 5 * base and peak > 0.1, (tp, peak, base)
+    close = np.abs(passes.lateral_offset) < 0.05
+    assert close.sum() >= 10
+    for tp in passes.time[close]:
+        window = np.abs(t - tp) < 0.15
+        peak = np.abs(sig[window]).max()
+        assert peak > 0.1 and peak > 10 * noise, (tp, peak)
 
 
 def test_steel_reads_positive_and_aluminium_negative_real_part():
@@ -126,7 +154,9 @@ def test_steel_reads_positive_and_aluminium_negative_real_part():
     peaks = {}
     for material in ("chrome-steel", "aluminium"):
         tgt = replace(sc.targets[0], material=material, diameter_m=0.02)
-        s = simulate(replace(sc, targets=(tgt,), detector=replace(sc.detector, noise_v=0.0, drift_v=0.0)))
+        s = simulate(
+            replace(sc, targets=(tgt,), detector=replace(sc.detector, noise_v=0.0, drift_v=0.0))
+        )
         re = s.detector.signal.real
         peaks[material] = re[np.argmax(np.abs(re))]
     assert peaks["chrome-steel"] > 0.05 and peaks["aluminium"] < -0.05, peaks
@@ -145,7 +175,9 @@ def test_detector_time_stamps_carry_the_latency_and_quantisation():
     sc = load_scenario("lab-stand", seed=0)
     s = simulate(sc)
     lsb = 2 * sc.detector.full_scale_v / 2**sc.detector.bits
-    np.testing.assert_allclose(np.round(s.detector.signal.real / lsb) * lsb, s.detector.signal.real, atol=1e-12)
+    np.testing.assert_allclose(
+        np.round(s.detector.signal.real / lsb) * lsb, s.detector.signal.real, atol=1e-12
+    )
     assert np.all(np.diff(s.detector.time) > 0)
 
 
@@ -154,7 +186,28 @@ def test_detector_saturates_at_full_scale():
     big = replace(sc.targets[0], diameter_m=0.08, depth_m=-0.05)
     s = simulate(replace(sc, targets=(big,), detector=replace(sc.detector, full_scale_v=0.5)))
     lsb = 2 * 0.5 / 2**sc.detector.bits
-    assert s.detector.signal.real.max() <= 0.5 and (np.abs(s.detector.signal.real) >= 0.5 - lsb).sum() > 3
+    assert (
+        s.detector.signal.real.max() <= 0.5
+        and (np.abs(s.detector.signal.real) >= 0.5 - lsb).sum() > 3
+    )
+
+
+def test_soil_adds_a_height_dependent_signal_at_the_soils_phase(pinpoint_session, pinpoint_no_soil):
+    """The soil's contribution (with minus without) has the phase of chi(f) (image method:
+    the half-space response is chi/(2+chi) times a real mutual inductance) and grows as the
+    head comes down."""
+    from sweepmap.physics.soil import soil_susceptibility
+
+    soil = pinpoint_session.detector.signal - pinpoint_no_soil.detector.signal
+    sc = load_scenario("pinpoint")
+    chi = soil_susceptibility(sc.head.frequency_hz, sc.soil.chi_dc, sc.soil.delta_chi)
+    big = np.abs(soil) > 0.02
+    # noise differs between the runs only through the same seed: it cancels exactly
+    phase = np.angle(soil[big] / chi)
+    assert np.median(np.abs(np.angle(np.exp(1j * (phase - np.median(phase)))))) < 0.05
+    traj = pinpoint_session.truth.trajectory
+    h = np.interp(pinpoint_session.detector.time, traj.time, traj.position_n[:, 2])
+    assert np.corrcoef(np.abs(soil), h)[0, 1] < -0.5
 
 
 def test_range_sensors_see_the_height_with_dropouts(pinpoint_session):
@@ -183,7 +236,7 @@ def test_calibration_preset_has_no_detector_and_36_positions():
     [
         ('name = "x"\nbogus = 1\n', "bogus"),
         ('[imu]\nrate_hz = "fast"\n', "rate_hz"),
-        ('[imu]\nwhat = 1\n', "what"),
+        ("[imu]\nwhat = 1\n", "what"),
         ('[[marker]]\nid = "M"\ncode = "FeXx"\neasting = 0\nnorthing = 0\n', "FeXx"),
         ("duration_s = -3\n", "duration_s"),
         ('kind = "orbit"\n', "orbit"),

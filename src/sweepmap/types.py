@@ -122,7 +122,7 @@ class HeadConfig:
     rx_turns: int = 190
     frequency_hz: float = 8170.0
     tx_current_a: float = 0.5
-    gain: float = 1.0
+    gain: float = 1.093e4
     phase: float = 0.0
     tx_side: str = "+y"
     rx_side: str = "-y"

@@ -36,8 +36,11 @@ def normal_gravity(latitude: float, altitude_m: float = 0.0) -> float:
     """
     s2 = math.sin(latitude) ** 2
     g0 = GAMMA_E * (1.0 + SOMIGLIANA_K * s2) / math.sqrt(1.0 - WGS84_E2 * s2)
-    return g0 * (1.0 - 2.0 * altitude_m / WGS84_A * (1.0 + 0.00335281 - 2 * 0.00335281 * s2)
-                 + 3.0 * altitude_m**2 / WGS84_A**2)
+    return g0 * (
+        1.0
+        - 2.0 * altitude_m / WGS84_A * (1.0 + 0.00335281 - 2 * 0.00335281 * s2)
+        + 3.0 * altitude_m**2 / WGS84_A**2
+    )
 
 
 def gravity_n(latitude: float, altitude_m: float = 0.0) -> NDArray[np.float64]:
@@ -93,7 +96,9 @@ def inclination(field_n: NDArray[np.float64]) -> float:
     return math.atan2(-float(field_n[2]), horizontal)
 
 
-def rotate_true_to_site(vector_true_enu: NDArray[np.float64], azimuth: float) -> NDArray[np.float64]:
+def rotate_true_to_site(
+    vector_true_enu: NDArray[np.float64], azimuth: float
+) -> NDArray[np.float64]:
     """Express a true-north ENU vector in site axes whose +northing is at ``azimuth`` [rad]
     (clockwise from true north)."""
     c, s = math.cos(azimuth), math.sin(azimuth)

@@ -164,12 +164,15 @@ def from_euler_functions(
         ]
     )
     q = _continuous_quats(rotations.from_euler(yaw, pitch, roll))
-    return Trajectory(float(t[0]), float(t[-1]), _spline(t, position_n), _spline(t, q),
-                      _spline(t, omega))
+    return Trajectory(
+        float(t[0]), float(t[-1]), _spline(t, position_n), _spline(t, q), _spline(t, omega)
+    )
 
 
 def from_rotation_chain(
-    t: FloatArray, position_n: FloatArray, quat0_nb: FloatArray,
+    t: FloatArray,
+    position_n: FloatArray,
+    quat0_nb: FloatArray,
     segments: list[tuple[float, float, FloatArray, float]],
 ) -> Trajectory:
     """Trajectory whose attitude is a chain of rotations about fixed body axes.
@@ -196,8 +199,9 @@ def from_rotation_chain(
         omega[inside] = np.outer(dtheta[inside], axis)
         q_start = rotations.quat_multiply(q_start, rotations.from_rotvec(np.asarray(axis) * angle))
     q = _continuous_quats(q)
-    return Trajectory(float(t[0]), float(t[-1]), _spline(t, position_n), _spline(t, q),
-                      _spline(t, omega))
+    return Trajectory(
+        float(t[0]), float(t[-1]), _spline(t, position_n), _spline(t, q), _spline(t, omega)
+    )
 
 
 @dataclass(frozen=True)
@@ -210,12 +214,16 @@ class ImuKinematics:
 
 
 def imu_kinematics(
-    traj: Trajectory, t: FloatArray, lever_arm_b: FloatArray, gravity_n: FloatArray,
+    traj: Trajectory,
+    t: FloatArray,
+    lever_arm_b: FloatArray,
+    gravity_n: FloatArray,
     earth_rate_n: FloatArray | None = None,
 ) -> ImuKinematics:
     """Specific force and angular rate at an IMU mounted at ``lever_arm_b`` from the coil centre.
 
-    ``f_b = R_bn (a_imu_n - g_n + 2 W_ie x v_imu_n)`` with ``a_imu = a + R_nb (w' x l + w x (w x l))``
+    ``f_b = R_bn (a_imu_n - g_n + 2 W_ie x v_imu_n)`` with
+    ``a_imu = a + R_nb (w' x l + w x (w x l))``
     and ``w_ib_b = w_nb_b + R_bn W_ie`` when ``earth_rate_n`` is given (the site frame is then an
     Earth-fixed frame; centripetal acceleration of the Earth's rotation is inside normal gravity).
     """

@@ -14,7 +14,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sweepmap.conventions import DEG
-from sweepmap.sim.motion import SmoothNoise, Trajectory, from_euler_functions, from_rotation_chain, smooth_transition
+from sweepmap.sim.motion import (
+    SmoothNoise,
+    Trajectory,
+    from_euler_functions,
+    from_rotation_chain,
+    smooth_transition,
+)
 
 FloatArray = NDArray[np.float64]
 DENSE_RATE_HZ = 1000.0
@@ -38,7 +44,9 @@ def _p(params: dict[str, Any], key: str, default: float) -> float:
     return float(value)
 
 
-def _sweep_phase(t: FloatArray, rng: np.random.Generator, period_s: tuple[float, float]) -> FloatArray:
+def _sweep_phase(
+    t: FloatArray, rng: np.random.Generator, period_s: tuple[float, float]
+) -> FloatArray:
     """Phase of a pendulum sweep whose full period wanders inside ``period_s`` (two passes)."""
     f_lo, f_hi = 1.0 / period_s[1], 1.0 / period_s[0]
     f0 = 0.5 * (f_lo + f_hi)
@@ -47,9 +55,19 @@ def _sweep_phase(t: FloatArray, rng: np.random.Generator, period_s: tuple[float,
 
 
 def _operator_head(
-    t: FloatArray, along: FloatArray, across: FloatArray, height: FloatArray, rng: np.random.Generator,
-    centre: tuple[float, float], axis: float, operator_distance: float, roll_amp: float,
-    pitch_sd: float, speed_scale: float, max_tilt: float, env: FloatArray,
+    t: FloatArray,
+    along: FloatArray,
+    across: FloatArray,
+    height: FloatArray,
+    rng: np.random.Generator,
+    centre: tuple[float, float],
+    axis: float,
+    operator_distance: float,
+    roll_amp: float,
+    pitch_sd: float,
+    speed_scale: float,
+    max_tilt: float,
+    env: FloatArray,
 ) -> Trajectory:
     """Head held by an operator who stands ``operator_distance`` behind the sweep line."""
     u = np.array([math.cos(axis), math.sin(axis)])
@@ -62,14 +80,17 @@ def _operator_head(
     # the wrist rolls the head into the swing (roll_amp at the peak speed); pitch wanders slowly
     roll = roll_amp * np.tanh(v_along / max(speed_scale, 1e-6))
     pitch = env * SmoothNoise.make(rng, pitch_sd, 0.02, 0.3)(t)
-    roll = _squash(roll + env * SmoothNoise.make(rng, 0.3 * pitch_sd, 0.02, 0.3)(t),
-                   -max_tilt, max_tilt)
+    roll = _squash(
+        roll + env * SmoothNoise.make(rng, 0.3 * pitch_sd, 0.02, 0.3)(t), -max_tilt, max_tilt
+    )
     pitch = _squash(pitch, -max_tilt, max_tilt)
     position = np.column_stack([e, n, height])
     return from_euler_functions(t, position, yaw, pitch, roll)
 
 
-def _envelope(t: FloatArray, static_start: float, ramp: float, duration: float, static_end: float) -> FloatArray:
+def _envelope(
+    t: FloatArray, static_start: float, ramp: float, duration: float, static_end: float
+) -> FloatArray:
     up = smooth_transition((t - static_start) / ramp)
     down = 1.0 - smooth_transition((t - (duration - static_end - ramp)) / ramp)
     return np.asarray(up * down)
@@ -98,16 +119,33 @@ def pinpoint(params: dict[str, Any], duration: float, rng: np.random.Generator) 
     phase = _sweep_phase(t, rng, (float(period[0]), float(period[1])))
     amp = half * (1.0 + SmoothNoise.make(rng, 0.05, 0.01, 0.1)(t))
     along = env * amp * np.sin(phase)
-    across = env * (SmoothNoise.make(rng, _p(params, "lateral_sd_m", 0.02), 0.01, 0.2)(t)
-                    - 0.04 * (along / max(half, 1e-6)) ** 2)  # the arc of the operator's arm
+    across = env * (
+        SmoothNoise.make(rng, _p(params, "lateral_sd_m", 0.02), 0.01, 0.2)(t)
+        - 0.04 * (along / max(half, 1e-6)) ** 2
+    )  # the arc of the operator's arm
     lift = 0.015 * (along / max(half, 1e-6)) ** 2  # heads rise at the turns
-    height = _squash(h_mean + env * (SmoothNoise.make(rng, _p(params, "height_sd_m", 0.025), 0.01, 0.2)(t)
-                     + lift), h_lo, h_hi)
+    height = _squash(
+        h_mean
+        + env * (SmoothNoise.make(rng, _p(params, "height_sd_m", 0.025), 0.01, 0.2)(t) + lift),
+        h_lo,
+        h_hi,
+    )
     speed = 2 * math.pi * half / float(np.mean(period))
-    return _operator_head(t, along, across, height, rng, (float(centre[0]), float(centre[1])), axis,
-                          _p(params, "operator_distance_m", 1.2), _p(params, "roll_deg", 8.0) * DEG,
-                          _p(params, "pitch_sd_deg", 4.0) * DEG, speed,
-                          _p(params, "max_tilt_deg", 20.0) * DEG, env)
+    return _operator_head(
+        t,
+        along,
+        across,
+        height,
+        rng,
+        (float(centre[0]), float(centre[1])),
+        axis,
+        _p(params, "operator_distance_m", 1.2),
+        _p(params, "roll_deg", 8.0) * DEG,
+        _p(params, "pitch_sd_deg", 4.0) * DEG,
+        speed,
+        _p(params, "max_tilt_deg", 20.0) * DEG,
+        env,
+    )
 
 
 def area_scan(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
@@ -132,16 +170,29 @@ def area_scan(params: dict[str, Any], duration: float, rng: np.random.Generator)
     along = env * half * np.sin(phase)
     # the lane advances by `advance` per pass through the box and back: a smoothed triangle
     passes_per_crossing = float(size[1]) / advance
-    x = np.maximum(phase - phase[np.searchsorted(t, static_start)], 0.0) / (math.pi * passes_per_crossing)
+    x = np.maximum(phase - phase[np.searchsorted(t, static_start)], 0.0) / (
+        math.pi * passes_per_crossing
+    )
     tri = (2 / math.pi) * np.arcsin(0.995 * np.sin(math.pi * (x - 0.5)))  # -1..1, C-infinity
     across = 0.5 * float(size[1]) * (1.0 + tri) + env * SmoothNoise.make(rng, 0.01, 0.01, 0.2)(t)
     height = _squash(0.10 + env * SmoothNoise.make(rng, 0.025, 0.01, 0.2)(t), h_lo, h_hi)
     centre = (float(origin[0]) + 0.5 * float(size[0]), float(origin[1]))
     speed = 2 * math.pi * half / float(np.mean(period))
-    return _operator_head(t, along, across, height, rng, centre, 0.0,
-                          _p(params, "operator_distance_m", 1.2), _p(params, "roll_deg", 6.0) * DEG,
-                          _p(params, "pitch_sd_deg", 4.0) * DEG, speed,
-                          _p(params, "max_tilt_deg", 20.0) * DEG, env)
+    return _operator_head(
+        t,
+        along,
+        across,
+        height,
+        rng,
+        centre,
+        0.0,
+        _p(params, "operator_distance_m", 1.2),
+        _p(params, "roll_deg", 6.0) * DEG,
+        _p(params, "pitch_sd_deg", 4.0) * DEG,
+        speed,
+        _p(params, "max_tilt_deg", 20.0) * DEG,
+        env,
+    )
 
 
 def calibration(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
@@ -158,7 +209,9 @@ def calibration(params: dict[str, Any], duration: float, rng: np.random.Generato
     start = _p(params, "initial_static_s", 10.0)
     need = start + 3 * per_axis * (static + rot)
     if duration < need:
-        raise ValueError(f"calibration needs duration_s >= {need:.0f} s for {3 * per_axis} positions")
+        raise ValueError(
+            f"calibration needs duration_s >= {need:.0f} s for {3 * per_axis} positions"
+        )
     t = _grid(duration)
     segments = []
     t_seg = start
@@ -204,16 +257,24 @@ def lab_stand(params: dict[str, Any], duration: float, rng: np.random.Generator)
     n = travel * u[1] + lat * v[1]
     h = np.full_like(t, _p(params, "height_m", 0.09))
     yaw = np.full_like(t, axis + _p(params, "yaw_deg", 90.0) * DEG)
-    return from_euler_functions(t, np.column_stack([e, n, h]), yaw, np.zeros_like(t),
-                                np.full_like(t, _p(params, "tilt_deg", 0.0) * DEG))
+    return from_euler_functions(
+        t,
+        np.column_stack([e, n, h]),
+        yaw,
+        np.zeros_like(t),
+        np.full_like(t, _p(params, "tilt_deg", 0.0) * DEG),
+    )
 
 
 def static(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
-    """The head held still: ``[motion]`` position_m [0, 0, 0.1], yaw_deg 90, pitch_deg 0, roll_deg 0."""
+    """The head held still: ``[motion]`` position_m [0, 0, 0.1], yaw_deg 90, pitch_deg 0,
+    roll_deg 0."""
     t = _grid(duration)
     pos = np.tile(np.asarray(params.get("position_m", (0.0, 0.0, 0.1)), float), (len(t), 1))
     return from_euler_functions(
-        t, pos, np.full_like(t, _p(params, "yaw_deg", 90.0) * DEG),
+        t,
+        pos,
+        np.full_like(t, _p(params, "yaw_deg", 90.0) * DEG),
         np.full_like(t, _p(params, "pitch_deg", 0.0) * DEG),
         np.full_like(t, _p(params, "roll_deg", 0.0) * DEG),
     )

@@ -108,8 +108,9 @@ class Scenario:
     duration_s: float = 60.0
     seed: int = 0
     site: SiteConfig = field(
-        default_factory=lambda: SiteConfig(50.0755 * DEG, 14.4378 * DEG, 250.0,
-                                           dt.date(2026, 6, 1), 0.0)
+        default_factory=lambda: SiteConfig(
+            50.0755 * DEG, 14.4378 * DEG, 250.0, dt.date(2026, 6, 1), 0.0
+        )
     )
     head: HeadConfig = field(default_factory=HeadConfig)
     imu: ImuSim = field(default_factory=ImuSim)
@@ -131,21 +132,25 @@ class Scenario:
 
 def preset_names() -> list[str]:
     """Names of the scenario presets that ship with the package."""
-    return sorted(p.name[:-5] for p in resources.files(PRESET_PACKAGE).iterdir()
-                  if p.name.endswith(".toml"))
+    return sorted(
+        p.name[:-5] for p in resources.files(PRESET_PACKAGE).iterdir() if p.name.endswith(".toml")
+    )
 
 
 def _load_toml(source: str | Path) -> tuple[dict[str, Any], str]:
     path = Path(source)
     if path.suffix == ".toml" or path.exists():
         if not path.is_file():
-            raise ScenarioError(f"{path}: no such scenario file (presets: {', '.join(preset_names())})")
+            raise ScenarioError(
+                f"{path}: no such scenario file (presets: {', '.join(preset_names())})"
+            )
         text, label = path.read_text(), str(path)
     else:
         name = str(source)
         if name not in preset_names():
             raise ScenarioError(
-                f"{name!r} is neither a scenario file nor a preset (presets: {', '.join(preset_names())})"
+                f"{name!r} is neither a scenario file nor a preset "
+                f"(presets: {', '.join(preset_names())})"
             )
         text, label = resources.files(PRESET_PACKAGE).joinpath(f"{name}.toml").read_text(), name
     try:
@@ -166,7 +171,9 @@ def _fill(cls: type, table: dict[str, Any], label: str, section: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     unknown = sorted(set(table) - set(known))
     if unknown:
-        raise ScenarioError(f"{label}: [{section}] has unknown key(s) {unknown}; known: {sorted(known)}")
+        raise ScenarioError(
+            f"{label}: [{section}] has unknown key(s) {unknown}; known: {sorted(known)}"
+        )
     defaults = cls()
     values: dict[str, Any] = {}
     for key, value in table.items():
@@ -196,7 +203,9 @@ def _fill(cls: type, table: dict[str, Any], label: str, section: str) -> Any:
     return replace(defaults, **values)
 
 
-def _number(table: dict[str, Any], key: str, label: str, where: str, default: float | None = None) -> float:
+def _number(
+    table: dict[str, Any], key: str, label: str, where: str, default: float | None = None
+) -> float:
     if key not in table:
         if default is None:
             raise ScenarioError(f"{label}: {where} is missing {key!r}")
@@ -207,13 +216,27 @@ def _number(table: dict[str, Any], key: str, label: str, where: str, default: fl
     return float(value)
 
 
+def _numbers(
+    table: dict[str, Any], key: str, n: int, label: str, where: str, default: tuple[float, ...]
+) -> Any:
+    value = table.get(key, default)
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != n or not all(math.isfinite(v) for v in out):
+        raise ScenarioError(f"{label}: {where} {key} = {value!r} is not a list of {n} numbers")
+    return out
+
+
 def parse_marker(entry: dict[str, Any], label: str, index: int) -> MarkerSpec:
     """MarkerSpec from a ``[[marker]]`` table (the markers.toml schema)."""
     where = f"[[marker]] #{index}"
     if "id" not in entry or "code" not in entry:
         raise ScenarioError(f"{label}: {where} needs 'id' and 'code'")
     spec = MarkerSpec(
-        id=str(entry["id"]), code=str(entry["code"]),
+        id=str(entry["id"]),
+        code=str(entry["code"]),
         pitch_m=_number(entry, "pitch_m", label, where, 0.05),
         easting=_number(entry, "easting", label, where),
         northing=_number(entry, "northing", label, where),
@@ -257,12 +280,29 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
         base_data, _ = _load_toml(str(base))
         base_data.pop("base", None)
         data = _merge(base_data, data)
-    known_top = {"name", "kind", "duration_s", "seed", "site", "head", "imu", "detector",
-                 "range", "range_sensor", "soil", "motion", "marker", "target",
-                 "random_targets", "reference_pass"}
+    known_top = {
+        "name",
+        "kind",
+        "duration_s",
+        "seed",
+        "site",
+        "head",
+        "imu",
+        "detector",
+        "range",
+        "range_sensor",
+        "soil",
+        "motion",
+        "marker",
+        "target",
+        "random_targets",
+        "reference_pass",
+    }
     unknown = sorted(set(data) - known_top)
     if unknown:
-        raise ScenarioError(f"{label}: unknown top-level key(s) {unknown}; known: {sorted(known_top)}")
+        raise ScenarioError(
+            f"{label}: unknown top-level key(s) {unknown}; known: {sorted(known_top)}"
+        )
 
     kind = str(data.get("kind", "survey"))
     if kind not in ("survey", "calibration", "lab-stand"):
@@ -274,7 +314,9 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
     site_t = data.get("site", {})
     site_date = site_t.get("date", "2026-06-01")
     try:
-        date = site_date if isinstance(site_date, dt.date) else dt.date.fromisoformat(str(site_date))
+        date = (
+            site_date if isinstance(site_date, dt.date) else dt.date.fromisoformat(str(site_date))
+        )
     except ValueError:
         raise ScenarioError(f"{label}: [site] date = {site_date!r} is not an ISO date") from None
     site = SiteConfig(
@@ -296,8 +338,10 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
     sensors = Scenario(name="").range_sensors
     if "range_sensor" in data:
         sensors = tuple(
-            RangeSensorConfig(np.asarray(s["position_m"], float),
-                              np.asarray(s["direction"], float) / np.linalg.norm(s["direction"]))
+            RangeSensorConfig(
+                np.asarray(s["position_m"], float),
+                np.asarray(s["direction"], float) / np.linalg.norm(s["direction"]),
+            )
             for s in data["range_sensor"]
         )
 
@@ -305,22 +349,25 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
     targets = []
     for i, t in enumerate(data.get("target", [])):
         where = f"[[target]] #{i}"
-        targets.append(TargetSpec(
-            id=str(t.get("id", f"T{i + 1}")), kind=str(t.get("kind", "sphere")),
-            material=str(t.get("material", "chrome-steel")),
-            diameter_m=_number(t, "diameter_m", label, where, 0.01),
-            easting=_number(t, "easting", label, where),
-            northing=_number(t, "northing", label, where),
-            depth_m=_number(t, "depth_m", label, where, 0.05),
-            threat=bool(t.get("threat", False)),
-            tilt=_number(t, "tilt_deg", label, where, 0.0) * DEG,
-            azimuth=_number(t, "azimuth_deg", label, where, 0.0) * DEG,
-        ))
+        targets.append(
+            TargetSpec(
+                id=str(t.get("id", f"T{i + 1}")),
+                kind=str(t.get("kind", "sphere")),
+                material=str(t.get("material", "chrome-steel")),
+                diameter_m=_number(t, "diameter_m", label, where, 0.01),
+                easting=_number(t, "easting", label, where),
+                northing=_number(t, "northing", label, where),
+                depth_m=_number(t, "depth_m", label, where, 0.05),
+                threat=bool(t.get("threat", False)),
+                tilt=_number(t, "tilt_deg", label, where, 0.0) * DEG,
+                azimuth=_number(t, "azimuth_deg", label, where, 0.0) * DEG,
+            )
+        )
     rt = data.get("random_targets", {})
     random_targets = RandomTargets(
         count=int(_number(rt, "count", label, "[random_targets]", 0)),
-        region_m=tuple(rt.get("region_m", RandomTargets().region_m)),  # type: ignore[arg-type]
-        depth_m=tuple(rt.get("depth_m", RandomTargets().depth_m)),  # type: ignore[arg-type]
+        region_m=_numbers(rt, "region_m", 4, label, "[random_targets]", RandomTargets().region_m),
+        depth_m=_numbers(rt, "depth_m", 2, label, "[random_targets]", RandomTargets().depth_m),
         threat_fraction=_number(rt, "threat_fraction", label, "[random_targets]", 0.2),
     )
     scenario = Scenario(
@@ -343,7 +390,9 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
     )
     for key, value in overrides.items():
         if key == "count_targets":
-            scenario = replace(scenario, random_targets=replace(scenario.random_targets, count=int(value)))
+            scenario = replace(
+                scenario, random_targets=replace(scenario.random_targets, count=int(value))
+            )
         else:
             scenario = replace(scenario, **{key: value})
     return scenario

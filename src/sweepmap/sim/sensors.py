@@ -73,19 +73,35 @@ class ImuSpec:
 ADIS16405 = ImuSpec(
     name="adis16405",
     accelerometer=TriadErrors(
-        noise_density=0.5 * MG, bias_initial=50 * MG / 10, bias_constant=50 * MG,
-        bias_instability=0.2 * MG, bias_correlation_s=100.0, scale=0.002,
-        misalignment=0.1 * DEG, resolution=3.33 * MG, full_scale=18 * STANDARD_GRAVITY,
+        noise_density=0.5 * MG,
+        bias_initial=50 * MG / 10,
+        bias_constant=50 * MG,
+        bias_instability=0.2 * MG,
+        bias_correlation_s=100.0,
+        scale=0.002,
+        misalignment=0.1 * DEG,
+        resolution=3.33 * MG,
+        full_scale=18 * STANDARD_GRAVITY,
     ),
     gyroscope=TriadErrors(
-        noise_density=0.05 * DEG, bias_initial=3.0 * DEG / 10, bias_constant=3.0 * DEG,
-        bias_instability=0.007 * DEG, bias_correlation_s=100.0, scale=0.002,
-        misalignment=0.05 * DEG, resolution=0.05 * DEG, full_scale=300 * DEG,
+        noise_density=0.05 * DEG,
+        bias_initial=3.0 * DEG / 10,
+        bias_constant=3.0 * DEG,
+        bias_instability=0.007 * DEG,
+        bias_correlation_s=100.0,
+        scale=0.002,
+        misalignment=0.05 * DEG,
+        resolution=0.05 * DEG,
+        full_scale=300 * DEG,
         g_sensitivity=0.05 * DEG / STANDARD_GRAVITY,
     ),
     magnetometer=TriadErrors(
-        noise_density=0.125 / math.sqrt(50.0), bias_constant=0.0, scale=0.005,
-        misalignment=0.5 * DEG, resolution=0.05, full_scale=250.0,
+        noise_density=0.125 / math.sqrt(50.0),
+        bias_constant=0.0,
+        scale=0.005,
+        misalignment=0.5 * DEG,
+        resolution=0.05,
+        full_scale=250.0,
     ),
     hard_iron_ut=2.0,
     soft_iron=0.01,
@@ -95,18 +111,32 @@ ADIS16405 = ImuSpec(
 CONSUMER = ImuSpec(
     name="consumer",
     accelerometer=TriadErrors(
-        noise_density=0.3 * MG, bias_initial=20 * MG, bias_constant=60 * MG,
-        bias_instability=0.1 * MG * 10, scale=0.02, misalignment=0.5 * DEG,
-        resolution=STANDARD_GRAVITY / 16384 * 8, full_scale=16 * STANDARD_GRAVITY,
+        noise_density=0.3 * MG,
+        bias_initial=20 * MG,
+        bias_constant=60 * MG,
+        bias_instability=0.1 * MG * 10,
+        scale=0.02,
+        misalignment=0.5 * DEG,
+        resolution=STANDARD_GRAVITY / 16384 * 8,
+        full_scale=16 * STANDARD_GRAVITY,
     ),
     gyroscope=TriadErrors(
-        noise_density=0.01 * DEG, bias_initial=1.0 * DEG, bias_constant=5.0 * DEG,
-        bias_instability=0.02 * DEG, scale=0.03, misalignment=0.5 * DEG,
-        resolution=DEG / 16.4, full_scale=2000 * DEG, g_sensitivity=0.1 * DEG / STANDARD_GRAVITY,
+        noise_density=0.01 * DEG,
+        bias_initial=1.0 * DEG,
+        bias_constant=5.0 * DEG,
+        bias_instability=0.02 * DEG,
+        scale=0.03,
+        misalignment=0.5 * DEG,
+        resolution=DEG / 16.4,
+        full_scale=2000 * DEG,
+        g_sensitivity=0.1 * DEG / STANDARD_GRAVITY,
     ),
     magnetometer=TriadErrors(
-        noise_density=0.6 / math.sqrt(50.0), scale=0.02, misalignment=1.0 * DEG,
-        resolution=0.15, full_scale=4800.0,
+        noise_density=0.6 / math.sqrt(50.0),
+        scale=0.02,
+        misalignment=1.0 * DEG,
+        resolution=0.15,
+        full_scale=4800.0,
     ),
     hard_iron_ut=20.0,
     soft_iron=0.03,
@@ -142,8 +172,9 @@ class TriadTruth:
         return self.t_matrix @ np.diag(self.scale)
 
 
-def draw_triad(spec: TriadErrors, device_rng: np.random.Generator,
-               session_rng: np.random.Generator) -> TriadTruth:
+def draw_triad(
+    spec: TriadErrors, device_rng: np.random.Generator, session_rng: np.random.Generator
+) -> TriadTruth:
     """Draw a device's constant errors and this session's turn-on bias."""
     bias = device_rng.normal(0, spec.bias_constant, 3) + session_rng.normal(0, spec.bias_initial, 3)
     scale = 1.0 + device_rng.normal(0, spec.scale, 3)
@@ -151,7 +182,9 @@ def draw_triad(spec: TriadErrors, device_rng: np.random.Generator,
     return TriadTruth(bias, scale, mis)
 
 
-def gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float) -> FloatArray:
+def gauss_markov(
+    rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float
+) -> FloatArray:
     """(n, 3) first-order Gauss-Markov process, stationary, of sd ``sigma`` and time ``tau``."""
     if sigma <= 0:
         return np.zeros((n, 3))
@@ -164,8 +197,12 @@ def gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: float, tau:
 
 
 def measure_triad(
-    true_values: FloatArray, errors: TriadTruth, spec: TriadErrors, rate_hz: float,
-    rng: np.random.Generator, extra_bias: FloatArray | None = None,
+    true_values: FloatArray,
+    errors: TriadTruth,
+    spec: TriadErrors,
+    rate_hz: float,
+    rng: np.random.Generator,
+    extra_bias: FloatArray | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Apply a triad's errors to (N, 3) true values; returns measurements and a saturation
     mask (N,) of samples where any axis clipped."""
@@ -201,8 +238,14 @@ def draw_magnetometer(spec: ImuSpec, device_rng: np.random.Generator) -> Magneto
 
 def with_ideal(spec: ImuSpec) -> ImuSpec:
     """The same IMU with every error removed (kept for symmetry with the presets)."""
-    return replace(spec, accelerometer=TriadErrors(), gyroscope=TriadErrors(),
-                   magnetometer=TriadErrors(), hard_iron_ut=0.0, soft_iron=0.0)
+    return replace(
+        spec,
+        accelerometer=TriadErrors(),
+        gyroscope=TriadErrors(),
+        magnetometer=TriadErrors(),
+        hard_iron_ut=0.0,
+        soft_iron=0.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -230,10 +273,12 @@ class ClockSpec:
         if self.jitter_s > 0:
             jitter = np.clip(rng.normal(0, self.jitter_s, t.size), -0.4 * period, 0.4 * period)
             t = t + jitter
-        return t[(t >= t0) & (t <= t1)]
+        return np.asarray(t[(t >= t0) & (t <= t1)], dtype=float)
 
 
-def quantize_adc(values: FloatArray, full_scale: float, bits: int) -> tuple[FloatArray, NDArray[np.bool_]]:
+def quantize_adc(
+    values: FloatArray, full_scale: float, bits: int
+) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Clip to +-full_scale and quantise to ``bits`` over the full range; returns the values
     and the mask of saturated samples."""
     lsb = 2.0 * full_scale / 2**bits

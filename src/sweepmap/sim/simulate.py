@@ -18,7 +18,9 @@ from numpy.typing import NDArray
 
 from sweepmap import rotations
 from sweepmap.conventions import MU0
-from sweepmap.physics import earth, head as headmod, soil as soilmod
+from sweepmap.physics import earth
+from sweepmap.physics import head as headmod
+from sweepmap.physics import soil as soilmod
 from sweepmap.sim import patterns, sensors
 from sweepmap.sim.motion import Trajectory, imu_kinematics
 from sweepmap.sim.scenario import Scenario, ScenarioError, TargetSpec
@@ -50,8 +52,9 @@ def _noop(step: str, fraction: float) -> None:
 
 
 def _parts(scenario: Scenario, rng: np.random.Generator) -> tuple[list[TargetSpec], list[Part]]:
-    specs = list(scenario.targets) + random_targets(scenario.random_targets, rng,
-                                                    len(scenario.targets) + 1)
+    specs = list(scenario.targets) + random_targets(
+        scenario.random_targets, rng, len(scenario.targets) + 1
+    )
     parts: list[Part] = []
     for spec in specs:
         try:
@@ -64,7 +67,10 @@ def _parts(scenario: Scenario, rng: np.random.Generator) -> tuple[list[TargetSpe
 
 
 def detector_signal(
-    head: headmod.DoubleDHead, parts: list[Part], position_n: FloatArray, quat_nb: FloatArray,
+    head: headmod.DoubleDHead,
+    parts: list[Part],
+    position_n: FloatArray,
+    quat_nb: FloatArray,
 ) -> ComplexArray:
     """Noise-free detector output [V] of all parts for head poses (N,3), (N,4)."""
     n = len(position_n)
@@ -120,14 +126,17 @@ def _marker_passes(traj: Trajectory, scenario: Scenario, t: FloatArray) -> Marke
             rows.append((tk, m.id, float(vk[:2] @ u), height, float(lat)))
     rows.sort()
     return MarkerPasses(
-        time=np.array([r[0] for r in rows]), marker_id=np.array([r[1] for r in rows], dtype=str),
-        speed=np.array([r[2] for r in rows]), height=np.array([r[3] for r in rows]),
+        time=np.array([r[0] for r in rows]),
+        marker_id=np.array([r[1] for r in rows], dtype=str),
+        speed=np.array([r[2] for r in rows]),
+        height=np.array([r[3] for r in rows]),
         lateral_offset=np.array([r[4] for r in rows]),
     )
 
 
-def _range(scenario: Scenario, traj: Trajectory, soil: soilmod.SoilModel | None,
-           rng: np.random.Generator) -> RangeData | None:
+def _range(
+    scenario: Scenario, traj: Trajectory, soil: soilmod.SoilModel | None, rng: np.random.Generator
+) -> RangeData | None:
     cfg = scenario.range
     if not cfg.enabled or not scenario.range_sensors:
         return None
@@ -144,7 +153,9 @@ def _range(scenario: Scenario, traj: Trajectory, soil: soilmod.SoilModel | None,
         if soil is not None:
             for _ in range(2):
                 hit = pos + rng_m[:, None] * d
-                rng_m = (pos[:, 2] - soil.surface(hit[:, 0], hit[:, 1])) / np.maximum(-d[:, 2], 1e-3)
+                rng_m = (pos[:, 2] - soil.surface(hit[:, 0], hit[:, 1])) / np.maximum(
+                    -d[:, 2], 1e-3
+                )
         # vegetation patches return early (grass tops)
         hit = pos + rng_m[:, None] * d
         veg = soilmod.random_field(hit[:, 0], hit[:, 1], 1.0, 0.2, scenario.seed, 7)
@@ -195,18 +206,28 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         raise ScenarioError(str(exc)) from None
     imu_traj = traj
     if scenario.kind == "lab-stand":  # the head is fixed; the object moves (see patterns.lab_stand)
-        yaw, pitch, roll = (float(a[0]) for a in rotations.to_euler(traj.quat_nb(np.array([0.0]))))
+        yaw0, pitch0, roll0 = (
+            float(a[0]) for a in rotations.to_euler(traj.quat_nb(np.array([0.0])))
+        )
         imu_traj = patterns.static(
-            {"position_m": [0.0, 0.0, 0.5], "yaw_deg": math.degrees(yaw),
-             "pitch_deg": math.degrees(pitch), "roll_deg": math.degrees(roll)},
-            scenario.duration_s, rng,
+            {
+                "position_m": [0.0, 0.0, 0.5],
+                "yaw_deg": math.degrees(yaw0),
+                "pitch_deg": math.degrees(pitch0),
+                "roll_deg": math.degrees(roll0),
+            },
+            scenario.duration_s,
+            rng,
         )
 
     site = scenario.site
     g_n = earth.gravity_n(site.latitude, site.altitude_m)
     w_ie_true = earth.rotate_true_to_site(earth.earth_rate_n(site.latitude), site.azimuth)
-    b_true = earth.geomagnetic_field_n(site.latitude, site.longitude, site.altitude_m,
-                                       site.date) if site.date else np.array([0.0, 20.0, -45.0])
+    b_true = (
+        earth.geomagnetic_field_n(site.latitude, site.longitude, site.altitude_m, site.date)
+        if site.date
+        else np.array([0.0, 20.0, -45.0])
+    )
     b_earth_n = earth.rotate_true_to_site(b_true, site.azimuth)
 
     specs, parts = _parts(scenario, rng)
@@ -216,28 +237,40 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
     say("imu", 0.1)
     spec = sensors.IMU_PRESETS.get(scenario.imu.preset)
     if spec is None:
-        raise ScenarioError(f"[imu] preset = {scenario.imu.preset!r}; known: {sorted(sensors.IMU_PRESETS)}")
-    imu_clock = sensors.ClockSpec(scenario.imu.rate_hz, scenario.imu.drift_ppm, scenario.imu.jitter_s)
+        raise ScenarioError(
+            f"[imu] preset = {scenario.imu.preset!r}; known: {sorted(sensors.IMU_PRESETS)}"
+        )
+    imu_clock = sensors.ClockSpec(
+        scenario.imu.rate_hz, scenario.imu.drift_ppm, scenario.imu.jitter_s
+    )
     t_imu = imu_clock.sample_times(0.0, scenario.duration_s, rng)
     lever_b = np.asarray(scenario.imu.lever_arm_m, float)
     quat_bi = rotations.quat_normalize(np.asarray(scenario.imu.rotation, float))
     r_ib = rotations.as_matrix(quat_bi).T
-    kin = imu_kinematics(imu_traj, t_imu, lever_b, g_n, w_ie_true if scenario.imu.earth_rate else None)
+    kin = imu_kinematics(
+        imu_traj, t_imu, lever_b, g_n, w_ie_true if scenario.imu.earth_rate else None
+    )
     f_i = kin.specific_force_b @ r_ib.T
     w_i = kin.omega_b @ r_ib.T
     acc_truth = sensors.draw_triad(spec.accelerometer, device_rng, rng)
     gyro_truth = sensors.draw_triad(spec.gyroscope, device_rng, rng)
     mag_truth = sensors.draw_triad(spec.magnetometer, device_rng, rng)
     iron = sensors.draw_magnetometer(spec, device_rng)
-    acc, acc_sat = sensors.measure_triad(f_i, acc_truth, spec.accelerometer, scenario.imu.rate_hz, rng)
-    gyro, gyro_sat = sensors.measure_triad(w_i, gyro_truth, spec.gyroscope, scenario.imu.rate_hz, rng,
-                                           extra_bias=spec.gyroscope.g_sensitivity * f_i)
+    acc, _ = sensors.measure_triad(f_i, acc_truth, spec.accelerometer, scenario.imu.rate_hz, rng)
+    gyro, _ = sensors.measure_triad(
+        w_i,
+        gyro_truth,
+        spec.gyroscope,
+        scenario.imu.rate_hz,
+        rng,
+        extra_bias=spec.gyroscope.g_sensitivity * f_i,
+    )
     mag = None
     if scenario.imu.magnetometer:
         say("magnetometer", 0.2)
-        q_imu = imu_traj.quat_nb(t_imu)
-        r_nb = rotations.as_matrix(q_imu)
-        p_mag = imu_traj.position_n(t_imu) + np.einsum("nij,j->ni", r_nb, lever_b)
+        # geometry relative to the objects: for a lab stand that is the carriage's trajectory
+        r_nb = rotations.as_matrix(traj.quat_nb(t_imu))
+        p_mag = traj.position_n(t_imu) + np.einsum("nij,j->ni", r_nb, lever_b)
         b_n = b_earth_n + _mag_distortion_n(parts, b_earth_n, p_mag)
         b_i = np.einsum("ij,nkj,nk->ni", r_ib, r_nb, b_n)
         b_i = b_i @ iron.soft_iron.T + iron.hard_iron
@@ -265,7 +298,9 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
             _, pitch, roll = rotations.to_euler(quat)
             clean += soilmod.soil_signal(table, soil, pos[:, 0], pos[:, 1], pos[:, 2], pitch, roll)
         n = len(t_det)
-        drift = sensors.gauss_markov(rng, n, 1.0 / dcfg.rate_hz, dcfg.drift_v, dcfg.drift_correlation_s)
+        drift = sensors.gauss_markov(
+            rng, n, 1.0 / dcfg.rate_hz, dcfg.drift_v, dcfg.drift_correlation_s
+        )
         noisy = clean + drift[:, 0] + 1j * drift[:, 1]
         noisy += rng.normal(0, dcfg.noise_v, n) + 1j * rng.normal(0, dcfg.noise_v, n)
         re, _ = sensors.quantize_adc(noisy.real, dcfg.full_scale_v, dcfg.bits)
@@ -273,8 +308,12 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         detector = DetectorData(t_det + dcfg.latency_s, re + 1j * im)
 
     say("range", 0.85)
-    soil_for_range = replace(scenario.soil, seed=scenario.seed) if scenario.soil is not None else None
-    range_data = _range(scenario, traj, soil_for_range, rng) if scenario.kind != "calibration" else None
+    soil_for_range = (
+        replace(scenario.soil, seed=scenario.seed) if scenario.soil is not None else None
+    )
+    range_data = (
+        _range(scenario, traj, soil_for_range, rng) if scenario.kind != "calibration" else None
+    )
 
     say("truth", 0.9)
     truth = Truth(
@@ -291,11 +330,19 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
     )
     references = {}
     for k, ref in enumerate(scenario.reference_passes):
-        references[str(ref.get("name", f"pass{k + 1}"))] = simulate(_reference_scenario(scenario, ref, k))
+        references[str(ref.get("name", f"pass{k + 1}"))] = simulate(
+            _reference_scenario(scenario, ref, k)
+        )
     say("done", 1.0)
     return Session(
-        path=None, config=config, imu=imu, detector=detector, range=range_data,
-        markers=scenario.markers, references=references, truth=truth,
+        path=None,
+        config=config,
+        imu=imu,
+        detector=detector,
+        range=range_data,
+        markers=scenario.markers,
+        references=references,
+        truth=truth,
     )
 
 
@@ -315,25 +362,53 @@ def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Sce
         markers = (replace(found[0], easting=0.0, northing=0.0, axis=0.0),)
     elif "target" in ref:
         t = dict(ref["target"])  # type: ignore[call-overload]
-        targets = (_T(str(t.get("id", "REF")), str(t.get("kind", "sphere")), str(t.get("material", "chrome-steel")),
-                      float(t.get("diameter_m", 0.025)), 0.0, 0.0, float(t.get("depth_m", 0.0)),
-                      bool(t.get("threat", False))),)
+        targets = (
+            _T(
+                str(t.get("id", "REF")),
+                str(t.get("kind", "sphere")),
+                str(t.get("material", "chrome-steel")),
+                float(t.get("diameter_m", 0.025)),
+                0.0,
+                0.0,
+                float(t.get("depth_m", 0.0)),
+                bool(t.get("threat", False)),
+            ),
+        )
     else:
         raise ScenarioError(f"[[reference_pass]] #{k}: needs 'marker' or 'target'")
     speed = float(ref.get("speed_m_s", 0.2))  # type: ignore[arg-type]
     duration = float(ref.get("duration_s", 0.8 / speed))  # type: ignore[arg-type]
-    motion = {"pattern": "lab-stand", "speed_m_s": speed, "height_m": float(ref.get("height_m", 0.09)),  # type: ignore[arg-type]
-              "lateral_offset_m": float(ref.get("lateral_offset_m", 0.0)),  # type: ignore[arg-type]
-              "start_m": -0.5 * speed * duration}
+    motion = {
+        "pattern": "lab-stand",
+        "speed_m_s": speed,
+        "height_m": float(ref.get("height_m", 0.09)),  # type: ignore[arg-type]
+        "lateral_offset_m": float(ref.get("lateral_offset_m", 0.0)),  # type: ignore[arg-type]
+        "start_m": -0.5 * speed * duration,
+    }
     from sweepmap.sim.scenario import RandomTargets
 
-    return replace(parent, name=f"{parent.name}-ref{k + 1}", kind="lab-stand", duration_s=duration,
-                   seed=parent.seed * 1000 + k + 1, motion=motion, markers=markers, targets=targets,
-                   random_targets=RandomTargets(), reference_passes=(), soil=None)
+    return replace(
+        parent,
+        name=f"{parent.name}-ref{k + 1}",
+        kind="lab-stand",
+        duration_s=duration,
+        seed=parent.seed * 1000 + k + 1,
+        motion=motion,
+        markers=markers,
+        targets=targets,
+        random_targets=RandomTargets(),
+        reference_passes=(),
+        soil=None,
+    )
 
 
-def simulate_to(scenario: Scenario, out: Path, table_format: str = "parquet", overwrite: bool = False,
-                progress: Progress | None = None) -> Session:
+def simulate_to(
+    scenario: Scenario,
+    out: Path,
+    table_format: str = "parquet",
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> Session:
     """Simulate and write the session directory ``out`` (with ``truth/``)."""
     from sweepmap.io.session import write_session
 

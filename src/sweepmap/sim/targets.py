@@ -26,7 +26,7 @@ DISC_MATERIALS = {"Fe": "chrome-steel", "Al": "aluminium"}
 #: along the item's axis). The PMA-2/PMN-class low-metal mine: a steel firing pin
 #: (20 x 2.5 mm) and a striker spring, about 1 g of steel in all.
 COMPOSITES: dict[str, list[tuple[str, str, float, float]]] = {
-    "ap-mine-low-metal": [("firing-pin", "steel", 0.0046, 0.0), ("spring", "steel", 0.0085, 0.006)],
+    "ap-mine-low-metal": [("firing-pin", "steel", 0.0046, 0.0), ("spring", "steel", 0.005, 0.006)],
 }
 
 
@@ -40,7 +40,9 @@ class Part:
 
     def moment_n(self, frequency_hz: float) -> ComplexArray:
         """(3, 3) complex moment tensor in site axes [m^3]."""
-        return np.asarray(objects.tensor_in_frame(self.body.moment_tensor(frequency_hz), self.rot_no))
+        return np.asarray(
+            objects.tensor_in_frame(self.body.moment_tensor(frequency_hz), self.rot_no)
+        )
 
 
 def _axis_rotation(tilt: float, azimuth: float) -> FloatArray:
@@ -70,23 +72,34 @@ def truth_target(spec: TargetSpec) -> TruthTarget:
     volume = sum(p.body.volume_m3 for p in parts)
     material = spec.material if spec.kind not in COMPOSITES else COMPOSITES[spec.kind][0][1]
     return TruthTarget(
-        id=spec.id, kind=spec.kind, material=material,
+        id=spec.id,
+        kind=spec.kind,
+        material=material,
         diameter_m=float(2.0 * (3.0 * volume / (4.0 * math.pi)) ** (1.0 / 3.0)),
-        easting=spec.easting, northing=spec.northing, depth_m=spec.depth_m, threat=spec.threat,
+        easting=spec.easting,
+        northing=spec.northing,
+        depth_m=spec.depth_m,
+        threat=spec.threat,
     )
 
 
 def marker_parts(marker: MarkerSpec) -> list[Part]:
     """The discs of a marker, lying flat (symmetry axis vertical)."""
     return [
-        Part(pos, objects.disc(marker.disc_diameter_m, DISC_THICKNESS_M, DISC_MATERIALS[code]), np.eye(3))
+        Part(
+            pos,
+            objects.disc(marker.disc_diameter_m, DISC_THICKNESS_M, DISC_MATERIALS[code]),
+            np.eye(3),
+        )
         for pos, code in zip(marker.disc_positions_n(), marker.discs, strict=True)
     ]
 
 
-#: Clutter mix of random targets: (kind, material, diameter range [m]).
+#: Clutter mix of random targets: (kind, material, equivalent-sphere diameter range [m]; the
+#: kind fixes the proportions, see :func:`sweepmap.physics.objects.make_object`: foil of
+#: 2-4 mm equivalent is a 20-40 mm sheet of 20 um).
 CLUTTER = [
-    ("foil", "aluminium", (0.01, 0.03)),
+    ("foil", "aluminium", (0.002, 0.004)),
     ("fragment", "steel", (0.005, 0.02)),
     ("nail", "steel", (0.006, 0.010)),
     ("cartridge-case", "brass", (0.010, 0.016)),
@@ -98,7 +111,9 @@ CLUTTER = [
 ]
 
 
-def random_targets(cfg: RandomTargets, rng: np.random.Generator, start_index: int = 1) -> list[TargetSpec]:
+def random_targets(
+    cfg: RandomTargets, rng: np.random.Generator, start_index: int = 1
+) -> list[TargetSpec]:
     """Draw ``cfg.count`` targets in the region: threats are low-metal mines, the rest clutter."""
     e0, e1, n0, n1 = cfg.region_m
     out = []
@@ -108,10 +123,25 @@ def random_targets(cfg: RandomTargets, rng: np.random.Generator, start_index: in
         tilt, az = rng.uniform(0, math.pi / 2), rng.uniform(-math.pi, math.pi)
         ident = f"R{start_index + k}"
         if rng.uniform() < cfg.threat_fraction:
-            out.append(TargetSpec(ident, "ap-mine-low-metal", "steel", 0.0, e, n, depth, True,
-                                  rng.uniform(0, 0.3), az))
+            out.append(
+                TargetSpec(
+                    ident,
+                    "ap-mine-low-metal",
+                    "steel",
+                    0.0,
+                    e,
+                    n,
+                    depth,
+                    True,
+                    rng.uniform(0, 0.3),
+                    az,
+                )
+            )
         else:
             kind, material, (d0, d1) = CLUTTER[int(rng.integers(len(CLUTTER)))]
-            out.append(TargetSpec(ident, kind, material, float(rng.uniform(d0, d1)), e, n, depth,
-                                  False, tilt, az))
+            out.append(
+                TargetSpec(
+                    ident, kind, material, float(rng.uniform(d0, d1)), e, n, depth, False, tilt, az
+                )
+            )
     return out
