@@ -11,11 +11,9 @@ import datetime as dt
 import json
 import os
 import platform
-import resource
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,16 +31,24 @@ def machine() -> str:
     except OSError:
         pass
     mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB; Python {platform.python_version()}, "
-            f"numpy {np.__version__}; {platform.platform()}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB; Python {platform.python_version()}, "
+        f"numpy {np.__version__}; {platform.platform()}"
+    )
 
 
 def _child(code: str) -> dict:
     """Run ``code`` in a fresh single-threaded interpreter; it prints one JSON line."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               NUMBA_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                         check=True, cwd=ROOT)
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS="1",
+        OPENBLAS_NUM_THREADS="1",
+        MKL_NUM_THREADS="1",
+        NUMBA_NUM_THREADS="1",
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True, cwd=ROOT
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -53,8 +59,9 @@ from sweepmap.sim.scenario import load_scenario
 from sweepmap.sim.simulate import simulate
 sc = load_scenario("pinpoint", seed={seed}, duration_s={duration}, count_targets={targets})
 t0 = time.perf_counter(); s = simulate(sc); t1 = time.perf_counter()
-print(json.dumps({{"seconds": t1 - t0, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "imu": len(s.imu.time), "detector": len(s.detector.time), "targets": len(s.truth.targets)}}))
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({{"seconds": t1 - t0, "peak_rss_mib": rss, "imu": len(s.imu.time),
+                  "detector": len(s.detector.time), "targets": len(s.truth.targets)}}))
 """
 
 PEER_CODE = """
@@ -75,9 +82,14 @@ def bench_simulator(repeats: int) -> dict:
         runs.append(_child(SIM_CODE.format(seed=k, duration=600.0, targets=20 - 3)))
     seconds = [r["seconds"] for r in runs]
     return {
-        "median_s": statistics.median(seconds), "min_s": min(seconds), "max_s": max(seconds),
-        "peak_rss_mib": max(r["peak_rss_mib"] for r in runs), "repeats": repeats,
-        "imu": runs[0]["imu"], "detector": runs[0]["detector"], "targets": runs[0]["targets"],
+        "median_s": statistics.median(seconds),
+        "min_s": min(seconds),
+        "max_s": max(seconds),
+        "peak_rss_mib": max(r["peak_rss_mib"] for r in runs),
+        "repeats": repeats,
+        "imu": runs[0]["imu"],
+        "detector": runs[0]["detector"],
+        "targets": runs[0]["targets"],
         "peer_median_s": statistics.median(peers),
         "ratio_to_peer": statistics.median(seconds) / statistics.median(peers),
     }
@@ -97,7 +109,7 @@ def main() -> None:
 Written by `make bench` ({dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC) on: {machine()}.
 
 Timings run in a fresh interpreter pinned to one core (`sched_setaffinity`, BLAS and numba
-threads = 1); each is the median of {sim['repeats']} runs. The peer is a fixed numpy workload
+threads = 1); each is the median of {sim["repeats"]} runs. The peer is a fixed numpy workload
 (20 SVDs of a 400 x 400 matrix) timed in the same run, so a figure can be compared across
 machines as a ratio.
 
@@ -105,9 +117,9 @@ machines as a ratio.
 
 | figure | value | goal |
 |---|---|---|
-| simulate a 10-minute `pinpoint` session, {sim['targets']} targets (2 markers, 3 reference passes), full rates ({sim['imu']} IMU + {sim['detector']} detector + range samples), one core | median **{sim['median_s']:.1f} s** (min {sim['min_s']:.1f}, max {sim['max_s']:.1f}) | <= 30 s: {verdict} |
-| its peak memory (max RSS of the process) | {sim['peak_rss_mib']:.0f} MiB | reported |
-| peer workload in the same run | median {sim['peer_median_s']:.2f} s; simulator / peer = {sim['ratio_to_peer']:.1f} | |
+| simulate a 10-minute `pinpoint` session, {sim["targets"]} targets (2 markers, 3 reference passes), full rates ({sim["imu"]} IMU + {sim["detector"]} detector + range samples), one core | median **{sim["median_s"]:.1f} s** (min {sim["min_s"]:.1f}, max {sim["max_s"]:.1f}) | <= 30 s: {verdict} |
+| its peak memory (max RSS of the process) | {sim["peak_rss_mib"]:.0f} MiB | reported |
+| peer workload in the same run | median {sim["peer_median_s"]:.2f} s; simulator / peer = {sim["ratio_to_peer"]:.1f} | |
 
 How: `sweepmap.sim.simulate.simulate(load_scenario("pinpoint", seed=k, duration_s=600,
 count_targets=17))` (the preset's 3 targets + 17 random ones), timed with `time.perf_counter`

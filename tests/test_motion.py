@@ -61,7 +61,9 @@ def test_ideal_imu_reproduces_trajectory_within_1mm_over_60s(pattern):
     w = traj.omega_b(t)
     p_imu = traj.position_n(t) + np.einsum("nij,j->ni", r, lever)
     v_imu = traj.velocity_n(t) + np.einsum("nij,nj->ni", r, np.cross(w, lever))
-    p_est, _ = reference_strapdown(t, kin.specific_force_b, kin.omega_b, p_imu[0], v_imu[0], q[0], g_n, w_ie)
+    p_est, _ = reference_strapdown(
+        t, kin.specific_force_b, kin.omega_b, p_imu[0], v_imu[0], q[0], g_n, w_ie
+    )
     coil_est = p_est - np.einsum("nij,j->ni", r, lever)
     err = np.linalg.norm(coil_est - traj.position_n(t), axis=1)
     assert err.max() < 1e-3, f"max error {err.max() * 1e3:.3f} mm"
@@ -75,8 +77,11 @@ def test_static_head_senses_gravity_and_earth_rate():
     kin = imu_kinematics(traj, t, np.zeros(3), g_n, earth.earth_rate_n(LAT))
     np.testing.assert_allclose(kin.specific_force_b, np.tile([0, 0, -g_n[2]], (11, 1)), atol=1e-9)
     # yaw 90 deg: body x points north, so the Earth rate's north part appears on body +x
-    np.testing.assert_allclose(kin.omega_b[0], [earth.EARTH_RATE * math.cos(LAT), 0,
-                                                earth.EARTH_RATE * math.sin(LAT)], atol=1e-12)
+    np.testing.assert_allclose(
+        kin.omega_b[0],
+        [earth.EARTH_RATE * math.cos(LAT), 0, earth.EARTH_RATE * math.sin(LAT)],
+        atol=1e-12,
+    )
 
 
 def test_body_rate_matches_attitude_derivative():
@@ -95,7 +100,7 @@ def test_pinpoint_motion_stays_in_the_thesis_envelope():
     t = np.arange(0, 120, 0.01)
     p = traj.position_n(t)
     assert 0.05 <= p[:, 2].min() and p[:, 2].max() <= 0.15
-    yaw, pitch, roll = rotations.to_euler(traj.quat_nb(t))
+    _, pitch, roll = rotations.to_euler(traj.quat_nb(t))
     assert np.abs(np.degrees(pitch)).max() <= 20 and np.abs(np.degrees(roll)).max() <= 20
     v_e = traj.velocity_n(t)[:, 0]
     moving = t > 7

@@ -45,7 +45,7 @@ def test_simulate_then_read_round_trips(tmp_path, fmt):
     np.testing.assert_array_equal(back.range.ranges, sim.range.ranges)
     np.testing.assert_array_equal(back.truth.trajectory.position_n, sim.truth.trajectory.position_n)
     assert [m.code for m in back.markers] == ["FeAlFeAl", "FeFeAlAl"]
-    assert set(back.references) == {"M1", "M2", "sphere25"}
+    assert set(back.references) == {"M1", "M2", "sphere10"}
     assert back.references["M1"].config.kind == "lab-stand"
     assert {t.id for t in back.truth.targets} == {"T1", "T2", "T3"}
     assert not [f for f in back.findings if f.severity == "error"]

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Iterator, Optional
+from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
@@ -31,8 +32,14 @@ def _fail(message: str, code: int = 2) -> typer.Exit:
 
 @contextmanager
 def _progress(title: str) -> Iterator[callable]:  # type: ignore[valid-type]
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[step]}"),
-                  TimeElapsedColumn(), console=err, transient=True) as bar:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[step]}"),
+        TimeElapsedColumn(),
+        console=err,
+        transient=True,
+    ) as bar:
         task = bar.add_task(title, total=1.0, step="")
 
         def update(step: str, fraction: float) -> None:
@@ -49,19 +56,30 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _main(
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                          help="Print the version and exit.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
 ) -> None:
     """sweepmap command line."""
 
 
 @app.command()
 def simulate(
-    scenario: Annotated[str, typer.Argument(help="Scenario TOML file or preset name (pinpoint, area-scan, calibration, lab-stand).")],
+    scenario: Annotated[
+        str,
+        typer.Argument(
+            help="Scenario TOML file or preset name (pinpoint, area-scan, calibration, lab-stand)."
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Session directory to write.")],
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     duration: Annotated[Optional[float], typer.Option(help="Override duration_s [s].")] = None,  # noqa: UP045
-    targets: Annotated[Optional[int], typer.Option(help="Override the number of random targets.")] = None,  # noqa: UP045
+    targets: Annotated[
+        int | None, typer.Option(help="Override the number of random targets.")
+    ] = None,
     table_format: Annotated[str, typer.Option("--format", help="parquet or csv.")] = "parquet",
     overwrite: Annotated[bool, typer.Option(help="Replace an existing session directory.")] = False,
 ) -> None:
@@ -84,14 +102,17 @@ def simulate(
         if out.exists() and any(out.iterdir()) and not overwrite:
             raise _fail(f"{out} exists and is not empty; use --overwrite to replace it")
         with _progress(f"simulating {sc.name}") as update:
-            session = simulate_to(sc, out, table_format=table_format, overwrite=overwrite, progress=update)
+            session = simulate_to(
+                sc, out, table_format=table_format, overwrite=overwrite, progress=update
+            )
     except (ScenarioError, SessionError, FileExistsError) as exc:
         raise _fail(str(exc)) from None
     n_det = 0 if session.detector is None else len(session.detector.time)
     console.print(
         f"wrote [bold]{out}[/]: {sc.kind} '{sc.name}', {sc.duration_s:g} s, "
         f"{len(session.imu.time)} IMU samples, {n_det} detector samples, "
-        f"{len(session.markers)} markers, {len(session.truth.targets) if session.truth else 0} targets, "
+        f"{len(session.markers)} markers, "
+        f"{len(session.truth.targets) if session.truth else 0} targets, "
         f"{len(session.references)} reference passes"
     )
 
@@ -110,13 +131,27 @@ def inspect(session: Annotated[Path, typer.Argument(help="Session directory.")])
 @app.command("import")
 def import_(
     files: Annotated[list[Path], typer.Argument(help="Plain CSV or whitespace tables.")],
-    columns: Annotated[list[str], typer.Option("--columns", "-c", help="Comma-separated column names of each file, in file order (repeat once per file); 'skip' drops a column.")],
+    columns: Annotated[
+        list[str],
+        typer.Option(
+            "--columns",
+            "-c",
+            help="Comma-separated column names of each file, in file order (repeat once per "
+            "file); 'skip' drops a column.",
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Session directory to write.")],
     units: Annotated[str, typer.Option(help="si or counts.")] = "si",
     kind: Annotated[str, typer.Option(help="calibration, survey or lab-stand.")] = "calibration",
-    rate: Annotated[Optional[float], typer.Option(help="Sample rate [Hz] for files without a time column.")] = None,  # noqa: UP045
-    time_scale: Annotated[float, typer.Option(help="Factor to seconds for time columns (1e-3 for ms).")] = 1.0,
-    delimiter: Annotated[Optional[str], typer.Option(help="Field separator (auto when absent).")] = None,  # noqa: UP045
+    rate: Annotated[
+        float | None, typer.Option(help="Sample rate [Hz] for files without a time column.")
+    ] = None,
+    time_scale: Annotated[
+        float, typer.Option(help="Factor to seconds for time columns (1e-3 for ms).")
+    ] = 1.0,
+    delimiter: Annotated[
+        str | None, typer.Option(help="Field separator (auto when absent).")
+    ] = None,
     skip_rows: Annotated[int, typer.Option(help="Lines to skip at the top of every file.")] = 0,
 ) -> None:
     """Turn plain tables (e.g. raw IMU counts) into a session."""
@@ -129,9 +164,17 @@ def import_(
     with warnings.catch_warnings(record=True) as notes:
         warnings.simplefilter("always", ImportNotice)
         try:
-            path = import_tables(files, [c.split(",") for c in columns], units, out, kind=kind,
-                                 rate_hz=rate, time_scale=time_scale, delimiter=delimiter,
-                                 skip_rows=skip_rows)
+            path = import_tables(
+                files,
+                [c.split(",") for c in columns],
+                units,
+                out,
+                kind=kind,
+                rate_hz=rate,
+                time_scale=time_scale,
+                delimiter=delimiter,
+                skip_rows=skip_rows,
+            )
         except (ImportError_, FileExistsError, OSError) as exc:
             raise _fail(str(exc)) from None
     for note in notes:
@@ -157,8 +200,10 @@ def process(
         colour = "green" if status == "done" else "yellow" if "not available" in status else "red"
         console.print(f"  {stage:<12} [{colour}]{status}[/]")
     n_warn = sum(f.severity == "warning" for f in result.findings)
-    console.print(f"wrote {out} ({', '.join(result.outputs + ['run.json'])}); {n_warn} warnings, "
-                  f"{result.seconds:.1f} s")
+    console.print(
+        f"wrote {out} ({', '.join([*result.outputs, 'run.json'])}); {n_warn} warnings, "
+        f"{result.seconds:.1f} s"
+    )
 
 
 def main() -> None:

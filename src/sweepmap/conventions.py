@@ -86,7 +86,7 @@ def carrier_columns(frequency_hz: float) -> tuple[str, str]:
     frequency_hz : float
         Carrier frequency [Hz], written as the nearest whole number.
     """
-    hz = int(round(frequency_hz))
+    hz = round(frequency_hz)
     return f"re_{hz}", f"im_{hz}"
 
 
@@ -97,14 +97,36 @@ def range_column(index: int) -> str:
 
 # --- outputs (docs/outputs.md) --------------------------------------------------------------
 TRAJECTORY_OUTPUT_COLUMNS: Final = (
-    TIME, *SITE_COLUMNS, *QUAT_COLUMNS, "sd_easting", "sd_northing", "sd_upward",
+    TIME,
+    *SITE_COLUMNS,
+    *QUAT_COLUMNS,
+    "sd_easting",
+    "sd_northing",
+    "sd_upward",
 )
 MARKER_FIX_COLUMNS: Final = (
-    TIME, "marker_id", "easting", "northing", "speed", "sd_along", "sd_across", "score",
+    TIME,
+    "marker_id",
+    "easting",
+    "northing",
+    "speed",
+    "sd_along",
+    "sd_across",
+    "score",
 )
 TARGET_COLUMNS: Final = (
-    "target_id", "rank", "easting", "northing", "depth", "sd_easting", "sd_northing",
-    "sd_depth", "material", "diameter", "p_threat", "category",
+    "target_id",
+    "rank",
+    "easting",
+    "northing",
+    "depth",
+    "sd_easting",
+    "sd_northing",
+    "sd_depth",
+    "material",
+    "diameter",
+    "p_threat",
+    "category",
 )
 MATERIAL_CLASSES: Final = ("ferrous", "non-ferrous", "unknown")
 TARGET_CATEGORIES: Final = ("dig", "cannot-decide", "likely-clutter", "cannot-analyse")

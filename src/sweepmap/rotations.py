@@ -55,9 +55,9 @@ def quat_conjugate(q: ArrayLike) -> FloatArray:
 
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """Unit quaternion(s) with a non-negative scalar part."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    arr = np.asarray(q, dtype=float)
+    arr = arr / np.linalg.norm(arr, axis=-1, keepdims=True)
+    return np.where(arr[..., :1] < 0, -arr, arr)
 
 
 def rotate(quat_ab: ArrayLike, v_b: ArrayLike) -> FloatArray:
