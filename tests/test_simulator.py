@@ -257,3 +257,28 @@ def test_unknown_motion_pattern_and_preset_are_named():
     sc = load_scenario("pinpoint")
     with pytest.raises(ScenarioError, match="spiral"):
         simulate(replace(sc, motion={"pattern": "spiral"}))
+
+
+def test_area_scan_advances_5_to_10_cm_a_pass_and_reaches_markers_within_30_s():
+    """The area-scan preset: a 1 x 1 m box, the lane advancing 5-10 cm per pass, and no more
+    than 30 s between two passes within 10 cm of a marker (thesis section 5.1.1)."""
+    sc = load_scenario("area-scan", seed=4, duration_s=150.0)
+    s = simulate(
+        replace(
+            sc, reference_passes=(), soil=None, random_targets=replace(sc.random_targets, count=0)
+        )
+    )
+    traj = s.truth.trajectory
+    t, p = traj.time, traj.position_n
+    v_e = np.gradient(p[:, 0], t)
+    moving = (t > 8.0) & (t < sc.duration_s - 5.0)  # between the static start and end
+    turns = np.flatnonzero(np.diff(np.sign(v_e[moving])) != 0)
+    n_at_turns = p[moving][turns, 1]
+    advance = np.abs(np.diff(n_at_turns))
+    # away from the ends of the box, where the lane reverses
+    inner = (n_at_turns[1:] > 0.15) & (n_at_turns[1:] < 0.85)
+    assert 0.05 <= np.median(advance[inner]) <= 0.10
+    assert p[:, 1].min() > -0.1 and p[:, 1].max() < 1.1
+    mp = s.truth.marker_passes
+    close = np.abs(mp.lateral_offset) < 0.1
+    assert np.diff(mp.time[close]).max() <= 30.0
