@@ -282,3 +282,35 @@ def test_area_scan_advances_5_to_10_cm_a_pass_and_reaches_markers_within_30_s():
     mp = s.truth.marker_passes
     close = np.abs(mp.lateral_offset) < 0.1
     assert np.diff(mp.time[close]).max() <= 30.0
+
+
+def test_inclinometer_follows_the_thesis_error_model_on_a_tilt_table():
+    """GIVEN the tilt-table preset, WHEN the thesis' own corrections (transfer eqs. 4-5, then
+    the cross-axis deviation eqs. 7-8) are applied to the raw static readings, THEN the
+    angles agree with the platform's reference within the noise and null scatter (thesis
+    Table 4: 0.04-0.05 deg after correction), while the raw readings are off by ~0.5 deg."""
+    sc = load_scenario("tilt-table", seed=3)
+    s = simulate(sc)
+    inc = s.inclinometer
+    q = s.truth.trajectory.quat_nb
+    _, p_true, r_true = rotations.to_euler(q)
+    t_truth = s.truth.trajectory.time
+    pt = np.interp(inc.time, t_truth, p_true)
+    rt = np.interp(inc.time, t_truth, r_true)
+    rate = np.linalg.norm(np.gradient(np.column_stack([pt, rt]), inc.time, axis=0), axis=1)
+    still = rate < 1e-4
+    still &= np.concatenate([[False], still[:-1]]) & np.concatenate([still[1:], [False]])
+    a = sensors.INCLINOMETER_TRANSFER_DEG
+    raw_p, raw_r = np.degrees(inc.pitch[still]), np.degrees(inc.roll[still])
+    cor_p = a["pitch"][0] * raw_p**2 + a["pitch"][1] * raw_p + a["pitch"][2]
+    cor_r = a["roll"][0] * raw_r**2 + a["roll"][1] * raw_r + a["roll"][2]
+    est_p, est_r = cor_p, cor_r
+    for _ in range(5):  # the deviation is a function of the true angles: fixed-point inversion
+        d_p, d_r = sensors.inclinometer_cross_axis_deg(est_p, est_r)
+        est_p, est_r = cor_p - d_p, cor_r - d_r
+    err_p = est_p - np.degrees(pt[still])
+    err_r = est_r - np.degrees(rt[still])
+    raw_err = np.sqrt(np.mean((raw_p - np.degrees(pt[still])) ** 2))
+    rms = np.sqrt(np.mean(np.r_[err_p, err_r] ** 2))
+    assert rms < 0.1 and raw_err > 0.4, (rms, raw_err)
+    assert np.degrees(np.abs(inc.pitch)).max() <= sc.inclinometer.range_deg

@@ -10,6 +10,8 @@ see ``docs/conventions.md``.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
@@ -83,8 +85,13 @@ def from_euler(yaw: ArrayLike, pitch: ArrayLike, roll: ArrayLike) -> FloatArray:
 
 
 def to_euler(quat_nb: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(yaw, pitch, roll) [rad] of quat_nb, inverse of :func:`from_euler`."""
-    e = to_scipy(quat_nb).as_euler("ZYX")
+    """(yaw, pitch, roll) [rad] of quat_nb, inverse of :func:`from_euler`.
+
+    At pitch = +-90 deg (gimbal lock) yaw and roll are not separable; roll is then set to 0.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        e = to_scipy(quat_nb).as_euler("ZYX")
     return e[..., 0], e[..., 1], e[..., 2]
 
 

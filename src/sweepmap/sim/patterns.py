@@ -6,6 +6,7 @@ coil centre. Parameters and defaults are listed in each function and in docs/sim
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -233,6 +234,44 @@ def calibration(params: dict[str, Any], duration: float, rng: np.random.Generato
     return from_rotation_chain(t, position, q0, segments)
 
 
+def tilt_table(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
+    """A tilt table stepping the head through a grid of pitch and roll (thesis section 5.2.3).
+
+    ``[motion]`` keys: pitch_deg [-8, 8]; roll_deg [-8, 8]; step_deg 2; static_s 3;
+    move_s 1.5; initial_static_s 10; yaw_deg 90; height_m 0.8. The truth attitude is the
+    platform's reference. Positions are visited row by row (pitch outer, roll inner, the roll
+    direction alternating), so every move is a single-axis step.
+    """
+    p_lo, p_hi = tuple(params.get("pitch_deg", (-8.0, 8.0)))
+    r_lo, r_hi = tuple(params.get("roll_deg", (-8.0, 8.0)))
+    step = _p(params, "step_deg", 2.0)
+    static = _p(params, "static_s", 3.0)
+    move = _p(params, "move_s", 1.5)
+    start = _p(params, "initial_static_s", 10.0)
+    pitches = np.arange(float(p_lo), float(p_hi) + 1e-9, step)
+    rolls = np.arange(float(r_lo), float(r_hi) + 1e-9, step)
+    grid = []
+    for i, p in enumerate(pitches):
+        for r in rolls if i % 2 == 0 else rolls[::-1]:
+            grid.append((p, r))
+    need = start + len(grid) * (static + move)
+    if duration < need:
+        raise ValueError(f"tilt-table needs duration_s >= {need:.0f} s for {len(grid)} positions")
+    t = _grid(duration)
+    pitch = np.full_like(t, grid[0][0])
+    roll = np.full_like(t, grid[0][1])
+    t_move = start
+    for (p0, r0), (p1, r1) in itertools.pairwise(grid):
+        s = smooth_transition((t - t_move) / move)
+        pitch += (p1 - p0) * s
+        roll += (r1 - r0) * s
+        t_move += move + static
+    # the first position is reached from level during the initial static's last part
+    pos = np.tile([0.0, 0.0, _p(params, "height_m", 0.8)], (len(t), 1))
+    yaw = np.full_like(t, _p(params, "yaw_deg", 90.0) * DEG)
+    return from_euler_functions(t, pos, yaw, pitch * DEG, roll * DEG)
+
+
 def lab_stand(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
     """The head relative to an object carried under it at constant speed and height.
 
@@ -285,5 +324,6 @@ PATTERNS: dict[str, Callable[[dict[str, Any], float, np.random.Generator], Traje
     "area-scan": area_scan,
     "calibration": calibration,
     "lab-stand": lab_stand,
+    "tilt-table": tilt_table,
     "static": static,
 }

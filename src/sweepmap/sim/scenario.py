@@ -73,6 +73,29 @@ class RangeSim:
 
 
 @dataclass(frozen=True)
+class InclinometerSim:
+    """A dual-axis electrolytic inclinometer on the head (thesis section 5.2.3: EZ-TILT-2000-008,
+    +-8 deg, 12-bit, 40 ms response, < 0.02 deg repeatability, sampled at 14 Hz).
+
+    ``transfer`` applies the inverse of the thesis' 2nd-order transfer corrections (eqs. 4-5)
+    and ``cross_axis`` its 3rd-order cross-axis deviations (eqs. 7-8), so that those equations
+    are the device's truth; ``null_sd_deg`` is the turn-on null-angle scatter (0.05 deg RMSE
+    over 20 power-ups in the thesis)."""
+
+    enabled: bool = False
+    rate_hz: float = 14.0
+    drift_ppm: float = 30.0
+    jitter_s: float = 0.0005
+    noise_deg: float = 0.02
+    range_deg: float = 8.0
+    resolution_deg: float = 16.0 / 4096
+    response_s: float = 0.04
+    transfer: bool = True
+    cross_axis: bool = True
+    null_sd_deg: float = 0.05
+
+
+@dataclass(frozen=True)
 class TargetSpec:
     """One buried object; ``kind`` is an object kind of :mod:`sweepmap.physics.objects` or a
     composite such as ``ap-mine-low-metal``. ``tilt``/``azimuth`` [rad] orient its axis."""
@@ -116,6 +139,7 @@ class Scenario:
     imu: ImuSim = field(default_factory=ImuSim)
     detector: DetectorSim = field(default_factory=DetectorSim)
     range: RangeSim = field(default_factory=RangeSim)
+    inclinometer: InclinometerSim = field(default_factory=InclinometerSim)
     range_sensors: tuple[RangeSensorConfig, ...] = field(
         default_factory=lambda: (
             RangeSensorConfig(np.array([0.12, 0.0, 0.05]), np.array([0.0, 0.0, -1.0])),
@@ -290,6 +314,7 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
         "imu",
         "detector",
         "range",
+        "inclinometer",
         "range_sensor",
         "soil",
         "motion",
@@ -380,6 +405,7 @@ def load_scenario(source: str | Path, seed: int | None = None, **overrides: Any)
         imu=_fill(ImuSim, data.get("imu", {}), label, "imu"),
         detector=_fill(DetectorSim, data.get("detector", {}), label, "detector"),
         range=_fill(RangeSim, data.get("range", {}), label, "range"),
+        inclinometer=_fill(InclinometerSim, data.get("inclinometer", {}), label, "inclinometer"),
         range_sensors=sensors,
         soil=_soil(data.get("soil", {}), label),
         motion=dict(data.get("motion", {"pattern": "pinpoint"})),

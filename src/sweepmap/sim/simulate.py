@@ -29,6 +29,7 @@ from sweepmap.types import (
     DetectorData,
     ImuConfig,
     ImuData,
+    InclinometerData,
     MarkerPasses,
     RangeData,
     Session,
@@ -315,6 +316,27 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         _range(scenario, traj, soil_for_range, rng) if scenario.kind != "calibration" else None
     )
 
+    inclinometer = None
+    icfg = scenario.inclinometer
+    if icfg.enabled:
+        clock = sensors.ClockSpec(icfg.rate_hz, icfg.drift_ppm, icfg.jitter_s)
+        t_inc = clock.sample_times(0.0, scenario.duration_s, rng)
+        _, true_pitch, true_roll = rotations.to_euler(imu_traj.quat_nb(t_inc))
+        pitch_m, roll_m = sensors.inclinometer_readings(
+            true_pitch,
+            true_roll,
+            icfg.rate_hz,
+            rng,
+            noise_deg=icfg.noise_deg,
+            range_deg=icfg.range_deg,
+            resolution_deg=icfg.resolution_deg,
+            response_s=icfg.response_s,
+            transfer=icfg.transfer,
+            cross_axis=icfg.cross_axis,
+            null_sd_deg=icfg.null_sd_deg,
+        )
+        inclinometer = InclinometerData(t_inc, pitch_m, roll_m)
+
     say("truth", 0.9)
     truth = Truth(
         trajectory=TruthTrajectory(t_imu, traj.position_n(t_imu), traj.quat_nb(t_imu)),
@@ -340,6 +362,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         imu=imu,
         detector=detector,
         range=range_data,
+        inclinometer=inclinometer,
         markers=scenario.markers,
         references=references,
         truth=truth,
