@@ -266,7 +266,6 @@ def tilt_table(params: dict[str, Any], duration: float, rng: np.random.Generator
         pitch += (p1 - p0) * s
         roll += (r1 - r0) * s
         t_move += move + static
-    # the first position is reached from level during the initial static's last part
     pos = np.tile([0.0, 0.0, _p(params, "height_m", 0.8)], (len(t), 1))
     yaw = np.full_like(t, _p(params, "yaw_deg", 90.0) * DEG)
     return from_euler_functions(t, pos, yaw, pitch * DEG, roll * DEG)
