@@ -199,16 +199,22 @@ def area_scan(params: dict[str, Any], duration: float, rng: np.random.Generator)
 def calibration(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
     """The static multi-position routine (thesis section 5.2.1: 36 positions, 3 x 12 about x, y, z).
 
+    Each series turns the head about one body axis held horizontal, so gravity (and the
+    geomagnetic field) sweep a full circle in the plane of the other two axes: x and y are
+    horizontal when the head is level; before the z series the head is tipped 90 deg about x,
+    in one motion with the first 30 deg step about z (a series about a vertical z would hold
+    gravity still and leave the accelerometer fit degenerate).
+
     ``[motion]`` keys: positions_per_axis 12; static_s 3.0 (>= 2 s per position);
-    rotation_s 1.5; initial_static_s 10; height_m 0.8; tremor_deg 0.0 (hand tremor sd while
-    'static', 0 for a table). The session must be long enough: 10 + 36 * 4.5 = 172 s with the
-    defaults; a shorter one is an error.
+    rotation_s 1.5; initial_static_s 10; height_m 0.8; tremor_mm 0 (sd of a slow
+    hand tremor of the position, 0 for a table). The session must be long enough: 10 + 36 * 4.5 + 1.5 = 173.5 s
+    with the defaults; a shorter one is an error.
     """
     per_axis = int(_p(params, "positions_per_axis", 12))
     static = _p(params, "static_s", 3.0)
     rot = _p(params, "rotation_s", 1.5)
     start = _p(params, "initial_static_s", 10.0)
-    need = start + 3 * per_axis * (static + rot)
+    need = start + 3 * per_axis * (static + rot) + rot
     if duration < need:
         raise ValueError(
             f"calibration needs duration_s >= {need:.0f} s for {3 * per_axis} positions"
@@ -217,20 +223,27 @@ def calibration(params: dict[str, Any], duration: float, rng: np.random.Generato
     segments = []
     t_seg = start
     step = 2 * math.pi / per_axis
+    from sweepmap import rotations
+
+    tip = rotations.to_rotvec(rotations.quat_multiply(
+        rotations.from_rotvec([math.pi / 2, 0.0, 0.0]), rotations.from_rotvec([0.0, 0.0, step])
+    ))
     for axis in (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0])):
-        for _ in range(per_axis):
+        for k in range(per_axis):
+            if axis[2] == 1.0 and k == 0:  # tip z horizontal and take the first z step at once
+                angle = float(np.linalg.norm(tip))
+                segments.append((t_seg, 2 * rot, tip / angle, angle))
+                t_seg += 2 * rot + static
+                continue
             segments.append((t_seg, rot, axis, step))
             t_seg += rot + static
     position = np.tile([0.0, 0.0, _p(params, "height_m", 0.8)], (len(t), 1))
     yaw0 = rng.uniform(-math.pi, math.pi)
-    from sweepmap import rotations
-
     q0 = rotations.from_euler(yaw0, 0.0, 0.0)
-    tremor = _p(params, "tremor_deg", 0.0) * DEG
-    if tremor > 0:
+    tremor = _p(params, "tremor_mm", 0.0) * 1e-3
+    if tremor > 0:  # a hand-held routine: the head wanders slowly by millimetres
         for k in range(3):
-            position[:, k] += SmoothNoise.make(rng, 0.001, 0.3, 3.0)(t)
-        segments.append((0.0, 1.0, np.array([1.0, 0, 0]), 0.0))
+            position[:, k] += SmoothNoise.make(rng, tremor, 0.3, 3.0)(t)
     return from_rotation_chain(t, position, q0, segments)
 
 
