@@ -22,6 +22,7 @@ from sweepmap.calibration import inclinometer as inc
 from sweepmap.calibration.alignment import level, specific_force_at_rest
 from sweepmap.conventions import DEG
 from sweepmap.physics import earth
+from sweepmap.physics import inclinometer as physics_incl
 from sweepmap.sim import sensors
 
 G = 9.81
@@ -61,8 +62,8 @@ def test_degree_coefficients_convert_to_radians() -> None:
           + 0.003 * t * r**2 - 0.0001 * r**3)  # fmt: skip
     got = inc.thesis_cross_axis_deviation(t * DEG, r * DEG)
     assert float(got[0]) == pytest.approx(dp * DEG, rel=1e-12)
-    # the simulator implements the same equations
-    sim_dp, sim_dr = sensors.inclinometer_cross_axis_deg(np.array([t]), np.array([r]))
+    # the device model the simulator applies is the same
+    sim_dp, sim_dr = physics_incl.cross_axis_deviation_deg(np.array([t]), np.array([r]))
     np.testing.assert_allclose(np.degrees(got), [sim_dp[0], sim_dr[0]], rtol=1e-12)
 
 

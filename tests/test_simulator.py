@@ -11,6 +11,7 @@ import pytest
 from sweepmap import rotations
 from sweepmap.io.session import read_session
 from sweepmap.physics import earth
+from sweepmap.physics import inclinometer as incl
 from sweepmap.sim import sensors
 from sweepmap.sim.scenario import ScenarioError, load_scenario, preset_names
 from sweepmap.sim.simulate import simulate, simulate_to
@@ -300,13 +301,12 @@ def test_inclinometer_follows_the_thesis_error_model_on_a_tilt_table():
     rate = np.linalg.norm(np.gradient(np.column_stack([pt, rt]), inc.time, axis=0), axis=1)
     still = rate < 1e-4
     still &= np.concatenate([[False], still[:-1]]) & np.concatenate([still[1:], [False]])
-    a = sensors.INCLINOMETER_TRANSFER_DEG
     raw_p, raw_r = np.degrees(inc.pitch[still]), np.degrees(inc.roll[still])
-    cor_p = a["pitch"][0] * raw_p**2 + a["pitch"][1] * raw_p + a["pitch"][2]
-    cor_r = a["roll"][0] * raw_r**2 + a["roll"][1] * raw_r + a["roll"][2]
+    cor_p = incl.transfer_correction_deg(raw_p, 0)
+    cor_r = incl.transfer_correction_deg(raw_r, 1)
     est_p, est_r = cor_p, cor_r
     for _ in range(5):  # the deviation is a function of the true angles: fixed-point inversion
-        d_p, d_r = sensors.inclinometer_cross_axis_deg(est_p, est_r)
+        d_p, d_r = incl.cross_axis_deviation_deg(est_p, est_r)
         est_p, est_r = cor_p - d_p, cor_r - d_r
     err_p = est_p - np.degrees(pt[still])
     err_r = est_r - np.degrees(rt[still])

@@ -62,39 +62,19 @@ from numpy.typing import ArrayLike, NDArray
 from sweepmap.calibration.alignment import level, specific_force_at_rest
 from sweepmap.calibration.model import InclinometerCorrection
 from sweepmap.conventions import DEG
+from sweepmap.physics.inclinometer import (
+    CROSS_TERMS,
+    THESIS_CROSS_AXIS_DEG,
+    THESIS_NOISE_DEG,
+    THESIS_RANGE_DEG,
+    THESIS_TRANSFER_DEG,
+)
 
 FloatArray = NDArray[np.float64]
 
-#: Monomials ``theta^i phi^j`` of the cross-axis polynomial, in this order (that of
-#: :class:`sweepmap.calibration.model.InclinometerCorrection`).
-CROSS_TERMS: tuple[tuple[int, int], ...] = (
-    (0, 0),
-    (1, 0),
-    (0, 1),
-    (2, 0),
-    (1, 1),
-    (0, 2),
-    (3, 0),
-    (2, 1),
-    (1, 2),
-    (0, 3),
-)
-
-#: Thesis eqs. 4-5 (EZ-TILT-2000-008), degrees in and out: (a2, a1, a0) of pitch and roll.
-THESIS_TRANSFER_DEG: FloatArray = np.array([[0.001761, 1.031, 0.6138], [0.001761, 1.033, 0.2546]])
-
-#: Thesis eqs. 7-8, degrees, coefficients of :data:`CROSS_TERMS` for the pitch and roll
-#: deviations (monomials the thesis does not list are 0).
-THESIS_CROSS_AXIS_DEG: FloatArray = np.array(
-    [
-        [0.093, -0.081, -0.082, -0.002, -0.003, 0.0, 0.001, 0.0, 0.003, -0.0001],
-        [0.273, 0.077, -0.050, -0.001, 0.001, -0.001, 0.0003, 0.003, 0.0, 0.0005],
-    ]
-)
-
 #: Thesis Table 2 / section 5.2.3: repeatability < 0.02 deg, range +-8 deg.
-THESIS_NOISE = 0.02 * DEG
-THESIS_RANGE = 8.0 * DEG
+THESIS_NOISE = THESIS_NOISE_DEG * DEG
+THESIS_RANGE = THESIS_RANGE_DEG * DEG
 
 
 def deg_to_rad_coefficients(coefficients_deg: ArrayLike, degrees: ArrayLike) -> FloatArray:

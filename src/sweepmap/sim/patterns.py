@@ -206,9 +206,9 @@ def calibration(params: dict[str, Any], duration: float, rng: np.random.Generato
     gravity still and leave the accelerometer fit degenerate).
 
     ``[motion]`` keys: positions_per_axis 12; static_s 3.0 (>= 2 s per position);
-    rotation_s 1.5; initial_static_s 10; height_m 0.8; tremor_mm 0 (sd of a slow
-    hand tremor of the position, 0 for a table). The session must be long enough: 10 + 36 * 4.5 + 1.5 = 173.5 s
-    with the defaults; a shorter one is an error.
+    rotation_s 1.5; initial_static_s 10; height_m 0.8; tremor_mm 0 (sd of a slow hand tremor
+    of the position, 0 for a table). The session must be long enough: 10 + 36 * 4.5 + 1.5 =
+    173.5 s with the defaults; a shorter one is an error.
     """
     per_axis = int(_p(params, "positions_per_axis", 12))
     static = _p(params, "static_s", 3.0)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sweepmap.conventions import DEG, STANDARD_GRAVITY
+from sweepmap.physics import inclinometer as incl
 
 FloatArray = NDArray[np.float64]
 
@@ -288,49 +289,6 @@ def quantize_adc(
 
 
 # --- inclinometer (thesis section 5.2.3) --------------------------------------------------------
-#: Transfer corrections of the EZ-TILT-2000-008 measured in the thesis (eqs. 4-5, degrees):
-#: ``angle_cor = a2 angle_nc^2 + a1 angle_nc + a0`` for pitch and roll.
-INCLINOMETER_TRANSFER_DEG = {"pitch": (0.001761, 1.031, 0.6138), "roll": (0.001761, 1.033, 0.2546)}
-
-
-def inclinometer_cross_axis_deg(
-    pitch_deg: FloatArray, roll_deg: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Cross-axis deviations (measured - reference) [deg] of the thesis' inclinometer after its
-    transfer correction, eqs. 7-8 (3rd-order two-variable polynomials)."""
-    t, r = pitch_deg, roll_deg
-    d_pitch = (
-        0.093
-        - 0.081 * t
-        - 0.082 * r
-        - 0.002 * t**2
-        - 0.003 * t * r
-        + 0.001 * t**3
-        + 0.003 * t * r**2
-        - 0.0001 * r**3
-    )
-    d_roll = (
-        0.273
-        + 0.077 * t
-        - 0.050 * r
-        - 0.001 * t**2
-        + 0.001 * t * r
-        - 0.001 * r**2
-        + 0.0003 * t**3
-        + 0.003 * t**2 * r
-        + 0.0005 * r**3
-    )
-    return np.asarray(d_pitch), np.asarray(d_roll)
-
-
-def _invert_transfer(corrected_deg: FloatArray, coeffs: tuple[float, float, float]) -> FloatArray:
-    """The raw reading whose transfer correction gives ``corrected_deg`` (the quadratic's root
-    near the identity)."""
-    a2, a1, a0 = coeffs
-    c = a0 - corrected_deg
-    return np.asarray((-a1 + np.sqrt(a1**2 - 4 * a2 * c)) / (2 * a2))
-
-
 def inclinometer_readings(
     true_pitch: FloatArray,
     true_roll: FloatArray,
@@ -356,17 +314,15 @@ def inclinometer_readings(
     tau = response_s / math.log(9.0)
     alpha = 1.0 - math.exp(-1.0 / (rate_hz * tau)) if tau > 0 else 1.0
     out = []
-    d_pitch, d_roll = inclinometer_cross_axis_deg(np.degrees(true_pitch), np.degrees(true_roll))
-    for name, angle, dev in (("pitch", true_pitch, d_pitch), ("roll", true_roll, d_roll)):
+    d_pitch, d_roll = incl.cross_axis_deviation_deg(np.degrees(true_pitch), np.degrees(true_roll))
+    for axis, angle, dev in ((0, true_pitch, d_pitch), (1, true_roll, d_roll)):
         deg = np.degrees(angle)
         zi = [(1 - alpha) * deg[0]] if len(deg) else None
         lagged = lfilter([alpha], [1.0, alpha - 1.0], deg, zi=zi)[0] if len(deg) else deg
         value = lagged + (dev if cross_axis else 0.0) + rng.normal(0, null_sd_deg)
         value = value + rng.normal(0, noise_deg, len(deg))
         if transfer:  # beyond twice the range the quadratic is meaningless: the output clips
-            value = _invert_transfer(
-                np.clip(value, -2 * range_deg, 2 * range_deg), INCLINOMETER_TRANSFER_DEG[name]
-            )
+            value = incl.inverse_transfer_deg(np.clip(value, -2 * range_deg, 2 * range_deg), axis)
         value = np.clip(value, -range_deg, range_deg)
         if resolution_deg > 0:
             value = np.round(value / resolution_deg) * resolution_deg
