@@ -183,9 +183,119 @@ def import_(
 
 
 @app.command()
+def calibrate(
+    session: Annotated[Path, typer.Argument(help="A multi-position calibration session.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Calibration file (TOML) to write.")],
+    gravity: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option(help="Reference gravity [m/s^2] (default: normal gravity at the site)."),
+    ] = None,
+    field: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option("--field-ut", help="Reference |B| [uT] (default: IGRF at the site and date)."),
+    ] = None,
+    method: Annotated[str, typer.Option(help="lm or thin-shell.")] = "lm",
+    initial_static: Annotated[
+        Optional[float],  # noqa: UP045
+        typer.Option("--initial-static", help="Length of the static start [s] (default: found)."),
+    ] = None,
+    sensor: Annotated[Optional[str], typer.Option(help="Sensor identity to record.")] = None,  # noqa: UP045
+    plot: Annotated[bool, typer.Option(help="Write the before/after plot beside the file.")] = True,
+) -> None:
+    """Calibrate accelerometer, gyroscope and magnetometer without a reference platform."""
+    from rich.table import Table
+
+    from sweepmap.calibration.file import write_calibration
+    from sweepmap.calibration.run import calibrate_session
+    from sweepmap.io.session import SessionError, read_session
+
+    if method not in ("lm", "thin-shell"):
+        raise _fail(f"--method must be lm or thin-shell, not {method!r}")
+    try:
+        data = read_session(session)
+    except SessionError as exc:
+        raise _fail(f"{session} cannot be read:\n{exc}") from None
+    try:
+        with _progress("calibrating") as update:
+            run = calibrate_session(
+                data,
+                gravity=gravity,
+                method=method,
+                field_ut=field,
+                initial_static_s=initial_static,
+                sensor=sensor,
+                progress=update,
+            )
+    except ValueError as exc:
+        raise _fail(f"{session}: {exc}") from None
+    cal = run.calibration
+    write_calibration(cal, out)
+    table = Table(title=f"calibration of {session} ({len(run.intervals.mean)} static intervals)")
+    for col in (
+        "triad",
+        "method",
+        "RMSE before",
+        "RMSE after",
+        "scale",
+        "misalignment deg",
+        "bias",
+    ):
+        table.add_column(col)
+    import math as _m
+
+    for name, unit, triad in (
+        ("accelerometer", "m/s^2", cal.accelerometer),
+        ("gyroscope", "deg", cal.gyroscope),
+        ("magnetometer", "uT", cal.magnetometer),
+    ):
+        if triad is None:
+            continue
+        table.add_row(
+            name,
+            triad.method,
+            f"{triad.rmse_before:.4g} {unit}",
+            f"{triad.rmse_after:.4g} {unit}",
+            " ".join(f"{v:.6g}" for v in triad.scale),
+            " ".join(f"{_m.degrees(v):.3f}" for v in triad.misalignment),
+            " ".join(f"{v:.5g}" for v in triad.bias),
+        )
+    console.print(table)
+    if cal.noise is not None:
+        n = cal.noise
+        console.print(
+            "noise (Allan): accelerometer "
+            + " ".join(f"{v:.3g}" for v in n.acc_noise_density)
+            + " m/s^2/sqrt(Hz), gyroscope "
+            + " ".join(f"{v:.3g}" for v in n.gyro_noise_density)
+            + " rad/s/sqrt(Hz)"
+        )
+    if run.alignment is not None:
+        a = run.alignment
+        console.print(
+            f"initial alignment: yaw {_m.degrees(a.yaw):.2f}, pitch {_m.degrees(a.pitch):.2f}, "
+            f"roll {_m.degrees(a.roll):.2f} deg"
+        )
+    for note in run.warnings:
+        err.print(f"[yellow]warning:[/] {note}", highlight=False)
+    if plot:
+        from sweepmap.calibration.plot import plot_calibration
+
+        png = plot_calibration(run, out.with_suffix(".png"))
+        console.print(f"plot: {png}")
+    console.print(f"wrote [bold]{out}[/]")
+
+
+@app.command()
 def process(
     session: Annotated[Path, typer.Argument(help="Session directory.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")],
+    calibration: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            help="Calibration file from 'sweepmap calibrate' (default: the session's "
+            "[calibration] file, if any)."
+        ),
+    ] = None,
 ) -> None:
     """Run every available processing stage and write the outputs of docs/outputs.md."""
     from sweepmap.io.session import SessionError
@@ -193,17 +303,25 @@ def process(
 
     try:
         with _progress("processing") as update:
-            result = run(session, out, progress=update)
+            result = run(session, out, progress=update, calibration=calibration)
     except SessionError as exc:
         raise _fail(f"{session} cannot be processed:\n{exc}") from None
     for stage, status in result.stages.items():
-        colour = "green" if status == "done" else "yellow" if "not available" in status else "red"
+        colour = (
+            "green"
+            if status.startswith("done")
+            else "red"
+            if status.startswith("failed")
+            else "yellow"
+        )
         console.print(f"  {stage:<12} [{colour}]{status}[/]")
     n_warn = sum(f.severity == "warning" for f in result.findings)
     console.print(
         f"wrote {out} ({', '.join([*result.outputs, 'run.json'])}); {n_warn} warnings, "
         f"{result.seconds:.1f} s"
     )
+    if result.failed:
+        raise typer.Exit(1)
 
 
 def main() -> None:

@@ -11,10 +11,12 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from sweepmap import __version__
+from sweepmap.calibration.file import CalibrationFileError, read_calibration, write_calibration
+from sweepmap.calibration.model import Calibration, apply_calibration
 from sweepmap.io.session import SessionError, read_session
 from sweepmap.types import Finding, Session
 
@@ -33,7 +35,13 @@ class RunResult:
     stages: dict[str, str] = field(default_factory=dict)
     findings: list[Finding] = field(default_factory=list)
     outputs: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
+
+    @property
+    def failed(self) -> bool:
+        """True when a stage failed."""
+        return any(status.startswith("failed") for status in self.stages.values())
 
 
 def _stage_session(session_path: Path, out: Path, result: RunResult) -> Session:
@@ -45,8 +53,56 @@ def _stage_session(session_path: Path, out: Path, result: RunResult) -> Session:
     return session
 
 
-def process(session_path: Path, out_dir: Path, progress: Progress | None = None) -> RunResult:
+def _stage_calibration(
+    session: Session, calibration_path: Path | None, out: Path, result: RunResult
+) -> Session:
+    """Apply the calibration (``--calibration`` or session.toml ``[calibration] file``)."""
+    path = calibration_path
+    if path is None and session.config.calibration_file and session.path is not None:
+        path = session.path / session.config.calibration_file
+    units = session.config.imu.units
+    if path is None:
+        if units == "counts":
+            result.stages["calibration"] = (
+                "failed: the IMU is in raw counts and no calibration was given "
+                "(make one with: sweepmap calibrate CALIBRATION_SESSION --out calib.toml)"
+            )
+        else:
+            result.stages["calibration"] = "skipped: no calibration given, SI samples used as read"
+        return session
+    try:
+        cal: Calibration = read_calibration(path)
+    except CalibrationFileError as exc:
+        result.stages["calibration"] = f"failed: {exc}"
+        return session
+    if cal.raw_units != units:
+        result.stages["calibration"] = (
+            f"failed: {path} calibrates raw {cal.raw_units} samples but the session's IMU "
+            f"is in {units}"
+        )
+        return session
+    try:
+        imu = apply_calibration(session.imu, cal)
+    except ValueError as exc:
+        result.stages["calibration"] = f"failed: {path}: {exc}"
+        return session
+    write_calibration(cal, out / "calibration.toml")
+    result.outputs.append("calibration.toml")
+    triads = [n for n in ("accelerometer", "gyroscope", "magnetometer") if getattr(cal, n)]
+    result.stages["calibration"] = f"done: {path} ({', '.join(triads)})"
+    return replace(session, imu=imu)
+
+
+def process(
+    session_path: Path,
+    out_dir: Path,
+    progress: Progress | None = None,
+    calibration: Path | None = None,
+) -> RunResult:
     """Run every available stage on a session and write the outputs into ``out_dir``.
+
+    ``calibration`` is a calibration file (``sweepmap calibrate``); without it the session's
+    ``[calibration] file`` is used, if any.
 
     Raises
     ------
@@ -60,14 +116,16 @@ def process(session_path: Path, out_dir: Path, progress: Progress | None = None)
     result = RunResult(Path(session_path), Path(out_dir))
     try:
         say("session", 0.0)
-        _stage_session(Path(session_path), out_dir, result)
+        session = _stage_session(Path(session_path), out_dir, result)
         result.stages["session"] = "done"
     except SessionError as exc:
         result.stages["session"] = "failed: the session has errors"
         result.findings.extend(exc.findings)
         _write_manifest(result, t0)
         raise
-    for k, name in enumerate(STAGES[1:], start=1):
+    say("calibration", 1 / len(STAGES))
+    session = _stage_calibration(session, calibration, out_dir, result)
+    for k, name in enumerate(STAGES[2:], start=2):
         say(name, k / len(STAGES))
         result.stages[name] = "not available in this version"
     say("done", 1.0)

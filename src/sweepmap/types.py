@@ -268,6 +268,10 @@ class Truth:
     trajectory: TruthTrajectory
     targets: tuple[TruthTarget, ...] = ()
     marker_passes: MarkerPasses | None = None
+    #: The simulated sensors' drawn errors (truth/sensor_errors.toml), name -> array, e.g.
+    #: ``accelerometer_bias`` (3,) m/s^2, ``gyroscope_misalignment`` (3,) rad; see
+    #: docs/session-format.md.
+    sensor_errors: dict[str, FloatArray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

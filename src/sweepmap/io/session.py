@@ -100,17 +100,41 @@ REFERENCE_KIND: Final = "lab-stand"
 _TOP_KEYS: Final = ("format", "kind", "site", "head", "imu", "range_sensor", "calibration")
 _SITE_KEYS: Final = ("latitude_deg", "longitude_deg", "altitude_m", "date", "azimuth_deg")
 _HEAD_KEYS: Final = (
-    "kind", "diameter_m", "tx_turns", "rx_turns", "frequency_hz", "tx_current_a", "gain",
-    "phase_deg", "tx_side", "rx_side", "chord_axis", "overlap_m",
+    "kind",
+    "diameter_m",
+    "tx_turns",
+    "rx_turns",
+    "frequency_hz",
+    "tx_current_a",
+    "gain",
+    "phase_deg",
+    "tx_side",
+    "rx_side",
+    "chord_axis",
+    "overlap_m",
 )
 _IMU_KEYS: Final = ("units", "lever_arm_m", "rotation")
 _RANGE_SENSOR_KEYS: Final = ("position_m", "direction")
 _CALIBRATION_KEYS: Final = ("file",)
 _MARKER_KEYS: Final = (
-    "id", "code", "disc_diameter_m", "pitch_m", "easting", "northing", "depth_m", "axis_deg",
+    "id",
+    "code",
+    "disc_diameter_m",
+    "pitch_m",
+    "easting",
+    "northing",
+    "depth_m",
+    "axis_deg",
 )
 _TARGET_KEYS: Final = (
-    "id", "kind", "material", "diameter_m", "easting", "northing", "depth_m", "threat",
+    "id",
+    "kind",
+    "material",
+    "diameter_m",
+    "easting",
+    "northing",
+    "depth_m",
+    "threat",
 )
 _RANGE_RE: Final = re.compile(rf"^{RANGE_PREFIX}(\d+)$")
 _CARRIER_RE: Final = re.compile(r"^(re|im)_(\d+)$")
@@ -573,8 +597,19 @@ class SessionLoader:
                     f"halves ({tx_side!r}/{rx_side!r}), not {chord!r}",
                 )
         sec.warn_unknown()
-        values = (kind, diameter, tx_turns, rx_turns, frequency, current, gain, phase_deg,
-                  tx_side, rx_side, chord)
+        values = (
+            kind,
+            diameter,
+            tx_turns,
+            rx_turns,
+            frequency,
+            current,
+            gain,
+            phase_deg,
+            tx_side,
+            rx_side,
+            chord,
+        )
         if not sec.ok or any(v is None for v in values):
             top.ok = False
             return None
@@ -758,7 +793,7 @@ class SessionLoader:
             missing = [c for c in MAG_COLUMNS if c not in cols]
             self.add(
                 "error",
-                info.file[len(self.prefix):],
+                info.file[len(self.prefix) :],
                 f"magnetometer columns come in threes: {', '.join(present)} present but "
                 f"{', '.join(missing)} missing",
                 missing[0],
@@ -772,7 +807,7 @@ class SessionLoader:
 
         acc, gyro, mag = stack(ACC_COLUMNS), stack(GYRO_COLUMNS), stack(MAG_COLUMNS)
         units = self.imu_config.units if self.imu_config is not None else None
-        file = info.file[len(self.prefix):]
+        file = info.file[len(self.prefix) :]
         if units == "si":
             self._extend(checks.check_imu_units(acc, gyro, mag, file))
         elif units == "counts":
@@ -803,7 +838,7 @@ class SessionLoader:
         )
         if info is None:
             return
-        file = info.file[len(self.prefix):]
+        file = info.file[len(self.prefix) :]
         cols = info.columns
         carriers: dict[float, np.ndarray] = {}
         seen: dict[str, set[str]] = {}
@@ -850,7 +885,7 @@ class SessionLoader:
                     "range_sensor",
                 )
             return
-        file = info.file[len(self.prefix):]
+        file = info.file[len(self.prefix) :]
         cols = info.columns
         indices = sorted(int(m.group(1)) for c in cols if (m := _RANGE_RE.match(c)))
         if not indices:
@@ -892,7 +927,7 @@ class SessionLoader:
         )
         if info is None:
             return
-        file = info.file[len(self.prefix):]
+        file = info.file[len(self.prefix) :]
         for col in INCLINOMETER_COLUMNS:
             if col in info.columns:
                 self._extend(checks.check_inclinometer_units(info.columns[col], file, col))
@@ -913,7 +948,7 @@ class SessionLoader:
             if s1 < t0 or s0 > t1:
                 self.add(
                     "warning",
-                    info.file[len(self.prefix):],
+                    info.file[len(self.prefix) :],
                     f"times {s0:.6g}..{s1:.6g} s do not overlap the imu's {t0:.6g}..{t1:.6g} s: "
                     "all streams share one time base; check the clocks",
                     TIME,
@@ -1027,7 +1062,7 @@ class SessionLoader:
         )
         trajectory = None
         if info is not None:
-            file = info.file[len(self.prefix):]
+            file = info.file[len(self.prefix) :]
             cols = info.columns
             if all(c in cols for c in QUAT_COLUMNS):
                 quat = np.column_stack([cols[c] for c in QUAT_COLUMNS])
@@ -1051,8 +1086,34 @@ class SessionLoader:
                     )
         targets = self._read_targets(folder / "targets.toml", "truth/targets.toml")
         passes = self._read_marker_passes()
+        errors = self._read_sensor_errors(folder / "sensor_errors.toml", "truth/sensor_errors.toml")
         if trajectory is not None and targets is not None:
-            self._truth = Truth(trajectory=trajectory, targets=targets, marker_passes=passes)
+            self._truth = Truth(
+                trajectory=trajectory, targets=targets, marker_passes=passes, sensor_errors=errors
+            )
+
+    def _read_sensor_errors(self, path: Path, file: str) -> dict[str, FloatArray]:
+        """truth/sensor_errors.toml: name = number or list of numbers (optional file)."""
+        if not path.exists():
+            return {}
+        doc = self._load_toml(path, file)
+        if doc is None:
+            return {}
+        out: dict[str, FloatArray] = {}
+        for key, value in doc.items():
+            values = value if isinstance(value, list) else [value]
+            if not values or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in values
+            ):
+                self.add(
+                    "warning",
+                    file,
+                    f"{key} = {value!r} is not a number or a list of numbers; ignored",
+                    key,
+                )
+                continue
+            out[key] = np.asarray(values, dtype=float)
+        return out
 
     def _read_targets(self, path: Path, file: str) -> tuple[TruthTarget, ...] | None:
         if not path.exists():
@@ -1113,7 +1174,7 @@ class SessionLoader:
             first = int(np.flatnonzero(ids == unknown[0])[0])
             self.add(
                 "warning",
-                info.file[len(self.prefix):],
+                info.file[len(self.prefix) :],
                 f"marker id(s) not in markers.toml: {', '.join(map(repr, unknown))}",
                 "marker_id",
                 first,
@@ -1350,8 +1411,14 @@ def write_session(
         if not name or name in (".", "..") or "/" in name or "\\" in name:
             raise ValueError(f"reference name {name!r} cannot be a directory name")
     imu = session.imu
-    _check_rows("imu", imu.time, acc_i=imu.acc_i, gyro_i=imu.gyro_i, mag_i=imu.mag_i,
-                temperature=imu.temperature)
+    _check_rows(
+        "imu",
+        imu.time,
+        acc_i=imu.acc_i,
+        gyro_i=imu.gyro_i,
+        mag_i=imu.mag_i,
+        temperature=imu.temperature,
+    )
     out = Path(path)
     _prepare_directory(out, overwrite)
     (out / "session.toml").write_text(_dumps(_config_document(session.config)), encoding="utf-8")
@@ -1370,9 +1437,12 @@ def write_session(
 
     det = session.detector
     if det is not None:
-        _check_rows("detector", det.time, signal=det.signal, **{
-            f"carriers[{f}]": v for f, v in det.carriers.items()
-        })
+        _check_rows(
+            "detector",
+            det.time,
+            signal=det.signal,
+            **{f"carriers[{f}]": v for f, v in det.carriers.items()},
+        )
         det_cols: dict[str, np.ndarray] = {
             TIME: det.time,
             DETECTOR_COLUMNS[0]: np.real(det.signal),
@@ -1457,10 +1527,19 @@ def _write_truth(truth: Truth, folder: Path, table_format: str) -> None:
             ]
         }
         (folder / "targets.toml").write_text(_dumps(doc), encoding="utf-8")
+    if truth.sensor_errors:
+        doc_errors = {k: [float(v) for v in np.ravel(a)] for k, a in truth.sensor_errors.items()}
+        (folder / "sensor_errors.toml").write_text(_dumps(doc_errors), encoding="utf-8")
     mp = truth.marker_passes
     if mp is not None:
-        _check_rows("truth.marker_passes", mp.time, marker_id=mp.marker_id, speed=mp.speed,
-                    height=mp.height, lateral_offset=mp.lateral_offset)
+        _check_rows(
+            "truth.marker_passes",
+            mp.time,
+            marker_id=mp.marker_id,
+            speed=mp.speed,
+            height=mp.height,
+            lateral_offset=mp.lateral_offset,
+        )
         write_table(
             folder,
             "marker_passes",

@@ -172,6 +172,23 @@ def _range(
     return RangeData(t, out)
 
 
+def _sensor_errors(
+    acc: sensors.TriadTruth,
+    gyro: sensors.TriadTruth,
+    mag: sensors.TriadTruth,
+    iron: sensors.MagnetometerTruth,
+) -> dict[str, FloatArray]:
+    """The drawn device errors, for truth/sensor_errors.toml (units of each triad's SI)."""
+    out: dict[str, FloatArray] = {}
+    for name, triad in (("accelerometer", acc), ("gyroscope", gyro), ("magnetometer", mag)):
+        out[f"{name}_bias"] = triad.bias
+        out[f"{name}_scale"] = triad.scale
+        out[f"{name}_misalignment"] = triad.misalignment
+    out["magnetometer_hard_iron"] = iron.hard_iron
+    out["magnetometer_soft_iron"] = iron.soft_iron.ravel()
+    return out
+
+
 def _normal_quantile(p: float) -> float:
     from scipy.stats import norm
 
@@ -342,6 +359,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         trajectory=TruthTrajectory(t_imu, traj.position_n(t_imu), traj.quat_nb(t_imu)),
         targets=tuple(truth_target(s) for s in specs),
         marker_passes=_marker_passes(traj, scenario, t_imu) if scenario.markers else None,
+        sensor_errors=_sensor_errors(acc_truth, gyro_truth, mag_truth, iron),
     )
     config = SessionConfig(
         kind=scenario.kind,
