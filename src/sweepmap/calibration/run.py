@@ -1,0 +1,273 @@
+"""Calibrate a whole recording: ``sweepmap calibrate SESSION --out calib.toml``.
+
+One function, :func:`calibrate_session`, runs the field calibration of thesis section 5.2 on a
+multi-position recording (a static start, then static poses between rotations): static
+intervals -> accelerometer (scalar field, LM or Thin-Shell) -> gyroscope (imu_tk) ->
+magnetometer (IGRF magnitude, hard and soft iron, dip alignment) -> noise (Allan deviation of
+the initial static) -> initial alignment. It returns the :class:`Calibration` with everything
+needed to report and plot it.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sweepmap.calibration.alignment import InitialAlignment, initial_alignment, level
+from sweepmap.calibration.gyro import GyroCalibrator
+from sweepmap.calibration.magnetometer import MagnetometerCalibrator
+from sweepmap.calibration.model import Calibration, TriadCalibration
+from sweepmap.calibration.noise import characterise_noise, noise_parameters
+from sweepmap.calibration.scalar import ScalarFieldCalibrator, initial_guess
+from sweepmap.calibration.static import (
+    CoverageReport,
+    StaticIntervals,
+    average_intervals,
+    detect_static_intervals,
+    orientation_coverage,
+)
+from sweepmap.conventions import STANDARD_GRAVITY
+from sweepmap.physics import earth
+from sweepmap.types import Session
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str, float], None]
+
+#: Below this the initial static is too short for an Allan deviation worth storing [s].
+MIN_NOISE_STATIC_S = 20.0
+
+
+@dataclass(frozen=True)
+class CalibrationRun:
+    """A calibration and what it was fitted from (for the summary and the plot).
+
+    Attributes
+    ----------
+    calibration : Calibration
+    intervals : StaticIntervals
+    gravity : float, m/s^2 -- the reference magnitude used.
+    acc_error_before, acc_error_after : (K,) float, m/s^2 -- ``|a| - g`` per interval.
+    mag_error_before, mag_error_after : (K,) float, uT, or None
+    field_ut : float or None -- the magnetometer's reference magnitude.
+    gyro_residual_deg : (M,) float or None -- gravity-direction residual per motion.
+    coverage : CoverageReport
+    alignment : InitialAlignment or None -- of the initial static.
+    warnings : tuple of str
+    """
+
+    calibration: Calibration
+    intervals: StaticIntervals
+    gravity: float
+    acc_error_before: FloatArray
+    acc_error_after: FloatArray
+    mag_error_before: FloatArray | None
+    mag_error_after: FloatArray | None
+    field_ut: float | None
+    gyro_residual_deg: FloatArray | None
+    coverage: CoverageReport
+    alignment: InitialAlignment | None
+    warnings: tuple[str, ...]
+
+
+def _reference_gravity(session: Session, gravity: float | None, notes: list[str]) -> float:
+    if gravity is not None:
+        if not (gravity > 0 and math.isfinite(gravity)):
+            raise ValueError(f"gravity must be a positive number of m/s^2, got {gravity!r}")
+        return float(gravity)
+    site = session.config.site
+    if site is None:
+        notes.append("no [site] in session.toml: gravity taken as 9.80665 m/s^2 (give --gravity)")
+        return STANDARD_GRAVITY
+    return earth.normal_gravity(site.latitude, site.altitude_m)
+
+
+def calibrate_session(
+    session: Session,
+    *,
+    gravity: float | None = None,
+    method: str = "lm",
+    field_ut: float | None = None,
+    initial_static_s: float | None = None,
+    sensor: str | None = None,
+    progress: Progress | None = None,
+) -> CalibrationRun:
+    """Fit accelerometer, gyroscope and magnetometer error models and the noise figures.
+
+    Parameters
+    ----------
+    session : Session
+        A multi-position recording (``kind = "calibration"``): a static start, then static
+        poses (>= 2 s, thesis: 36 of them, 3 x 12 about x, y, z) between rotations.
+    gravity : float, optional, m/s^2
+        Reference |g|; default WGS 84 normal gravity at the session's site.
+    method : "lm" or "thin-shell"
+        The scalar-field solver (thesis section 5.2.1).
+    field_ut : float, optional, uT
+        Reference |B|; default IGRF at the site and date.
+    initial_static_s : float, optional, s
+        Length of the static start (the static detector's reference); default: estimated.
+    sensor : str, optional
+        Identity written into the calibration.
+    progress : callable(step, fraction), optional
+
+    Raises
+    ------
+    ValueError
+        Too few static intervals, or data the fits cannot use; the message says what.
+    """
+    say = progress or (lambda step, fraction: None)
+    notes: list[str] = []
+    imu = session.imu
+    raw_units = session.config.imu.units
+    g = _reference_gravity(session, gravity, notes)
+
+    say("static intervals", 0.05)
+    intervals = detect_static_intervals(imu.time, imu.acc_i, initial_static_s=initial_static_s)
+    k = len(intervals.mean)
+    if k < 10:
+        raise ValueError(
+            f"only {k} static intervals found; the scalar-field fit needs at least 10 "
+            "(the thesis uses 36: hold each pose still for >= 2 s)"
+        )
+    coverage = orientation_coverage(intervals.mean - initial_guess(intervals.mean)[0])
+    notes.extend(coverage.warnings)
+
+    say("accelerometer", 0.2)
+    nominal = None
+    if raw_units == "counts":  # 'before' = the best sphere: a bias and one common scale
+        b0, radii = initial_guess(intervals.mean)
+        nominal = (b0, np.full(3, g / float(np.mean(radii))))
+    acc_sigma = intervals.std / np.sqrt(intervals.count)[:, None]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        acc_fit = ScalarFieldCalibrator(
+            reference_magnitude=g, method=method, max_iter=300 if method == "thin-shell" else 100
+        ).fit(intervals.mean, sigma=float(np.median(acc_sigma)), nominal=nominal)
+    notes.extend(f"accelerometer: {w.message}" for w in caught)
+    acc_cal = acc_fit.to_triad_calibration("m/s^2", static_intervals=k)
+    acc_means_cal = acc_fit.transform(intervals.mean)
+    acc_after = np.linalg.norm(acc_means_cal, axis=1) - g
+    acc_before = np.linalg.norm(_nominal_apply(intervals.mean, nominal), axis=1) - g
+
+    say("gyroscope", 0.4)
+    # the bias over all poses: a g-sensitive gyro's bias follows the attitude (ADIS16405:
+    # 0.05 deg/s/g), which the first pose alone would put into the scale factors
+    gyro_fit = GyroCalibrator(bias_from="all").fit(imu.time, imu.gyro_i, intervals, acc_means_cal)
+    gyro_cal = TriadCalibration(
+        bias=gyro_fit.bias_,
+        scale=gyro_fit.scale_,
+        misalignment=gyro_fit.misalignment_,
+        units="rad/s",
+        bias_sd=gyro_fit.bias_sd_,
+        scale_sd=gyro_fit.params_sd_[0:3],
+        misalignment_sd=gyro_fit.params_sd_[3:6],
+        static_intervals=k,
+        rmse_before=float(gyro_fit.residual_before_deg_),
+        rmse_after=float(gyro_fit.residual_deg_),
+        method="imu_tk",
+        iterations=int(gyro_fit.n_iter_),
+        alignment=np.asarray(gyro_fit.alignment_, dtype=float),
+    )
+
+    mag_cal = None
+    mag_before = mag_after = None
+    ref_field = None
+    if imu.mag_i is not None:
+        say("magnetometer", 0.6)
+        mag_means, _ = average_intervals(intervals, imu.mag_i)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            mag_fit = MagnetometerCalibrator(reference_ut=field_ut, method=method).fit(  # type: ignore[arg-type]
+                mag_means, acc_means_cal, site=session.config.site
+            )
+        notes.extend(f"magnetometer: {w.message}" for w in caught)
+        if len(mag_fit.disturbed_):
+            notes.append(
+                f"magnetometer: {len(mag_fit.disturbed_)} position(s) look magnetically disturbed "
+                f"and were left out: {list(map(int, mag_fit.disturbed_))}"
+            )
+        mag_cal = mag_fit.to_triad_calibration()
+        ref_field = float(mag_fit.reference_ut_)
+        mag_before = np.linalg.norm(mag_means, axis=1) - ref_field
+        mag_after = np.linalg.norm(mag_fit.transform(mag_means), axis=1) - ref_field
+
+    say("noise", 0.8)
+    noise = None
+    first = slice(int(intervals.core_start_index[0]), int(intervals.core_end_index[0]))
+    static_s = float(imu.time[first.stop - 1] - imu.time[first.start])
+    if static_s >= MIN_NOISE_STATIC_S:
+        acc_static = acc_cal.apply(imu.acc_i[first])
+        gyro_static = gyro_fit.transform(imu.gyro_i[first])
+        noise_acc = characterise_noise(imu.time[first], acc_static, unit="m/s^2")
+        noise_gyro = characterise_noise(imu.time[first], gyro_static, unit="rad/s")
+        noise_mag = None
+        if mag_cal is not None and imu.mag_i is not None:
+            noise_mag = characterise_noise(
+                imu.time[first], mag_cal.apply(imu.mag_i[first]), unit="uT"
+            )
+        noise = noise_parameters(noise_acc, noise_gyro, noise_mag)
+    else:
+        notes.append(
+            f"the initial static lasts {static_s:.0f} s, too short for noise figures "
+            f"(>= {MIN_NOISE_STATIC_S:.0f} s; a 10-60 min static recording is best)"
+        )
+
+    say("alignment", 0.9)
+    alignment = None
+    acc0 = acc_means_cal[0]
+    if mag_cal is not None and imu.mag_i is not None and session.config.site is not None:
+        mag0 = mag_cal.apply(imu.mag_i[first]).mean(axis=0)
+        try:
+            alignment = initial_alignment(acc0, mag0, session.config.site)
+        except ValueError as exc:
+            notes.append(f"initial alignment: {exc}")
+    else:
+        pitch, roll = level(acc0)
+        notes.append(
+            f"levelled only (no magnetometer or site): pitch {math.degrees(float(pitch)):.2f} deg, "
+            f"roll {math.degrees(float(roll)):.2f} deg"
+        )
+
+    calibration = Calibration(
+        sensor=sensor or "unnamed IMU",
+        created=dt.datetime.now(dt.UTC).replace(microsecond=0),
+        source=str(session.path) if session.path else "",
+        raw_units=raw_units,
+        accelerometer=acc_cal,
+        gyroscope=gyro_cal,
+        magnetometer=mag_cal,
+        noise=noise,
+    )
+    say("done", 1.0)
+    return CalibrationRun(
+        calibration=calibration,
+        intervals=intervals,
+        gravity=g,
+        acc_error_before=acc_before,
+        acc_error_after=acc_after,
+        mag_error_before=mag_before,
+        mag_error_after=mag_after,
+        field_ut=ref_field,
+        gyro_residual_deg=np.asarray(gyro_fit.motion_residual_deg_),
+        coverage=coverage,
+        alignment=alignment,
+        warnings=tuple(notes),
+    )
+
+
+def _nominal_apply(raw: FloatArray, nominal: tuple[FloatArray, FloatArray] | None) -> FloatArray:
+    if nominal is None:
+        return raw
+    bias, scale = nominal
+    return np.asarray((raw - bias) * scale)
+
+
+def with_source(run: CalibrationRun, source: str) -> CalibrationRun:
+    """The same run with another ``source`` recorded in its calibration."""
+    return replace(run, calibration=replace(run.calibration, source=source))
