@@ -14,6 +14,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -95,14 +96,215 @@ def bench_simulator(repeats: int) -> dict:
     }
 
 
+FIELD_CODE = """
+import json, os, time
+import numpy as np
+os.sched_setaffinity(0, {0})
+from sweepmap.physics import head as hd, soil as sl
+head = hd.build_head()
+rng = np.random.default_rng(0)
+pts = rng.uniform(-0.3, 0.3, (1_000_000, 3)); pts[:, 2] -= 0.35
+hd.coil_fields_b(head, pts[:10])
+runs = []
+for _ in range(3):
+    t0 = time.perf_counter(); hd.coil_fields_b(head, pts); runs.append(time.perf_counter() - t0)
+table = sl.SoilResponseTable.build(head)
+n = 100_000
+args = (rng.uniform(0, 10, n), rng.uniform(0, 10, n), rng.uniform(0.03, 0.3, n),
+        rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n))
+soil = []
+for _ in range(3):
+    t0 = time.perf_counter(); sl.soil_signal(table, sl.SoilModel(), *args); soil.append(time.perf_counter() - t0)
+print(json.dumps({"field_s": sorted(runs)[1], "soil_s": sorted(soil)[1]}))
+"""
+
+FIT_CODE = """
+import json, os, time, warnings
+import numpy as np
+os.sched_setaffinity(0, {0})
+from sweepmap.calibration.scalar import ScalarFieldCalibrator
+from sweepmap.calibration.static import detect_static_intervals
+from sweepmap.sim.scenario import load_scenario
+from sweepmap.sim.simulate import simulate
+s = simulate(load_scenario("calibration", seed=0))
+means = detect_static_intervals(s.imu.time, s.imu.acc_i, initial_static_s=10.0).mean[1:]
+out = {"positions": len(means)}
+for method in ("lm", "thin-shell"):
+    ScalarFieldCalibrator(9.81, method=method).fit(means)
+    times = []
+    for _ in range(30):
+        t0 = time.perf_counter()
+        c = ScalarFieldCalibrator(9.81, method=method, max_iter=300).fit(means)
+        times.append(time.perf_counter() - t0)
+    out[method] = float(np.median(times)); out[method + "_iter"] = int(c.n_iter_)
+print(json.dumps(out))
+"""
+
+
+def bench_kernels() -> dict:
+    return _child(FIELD_CODE) | _child(FIT_CODE)
+
+
+def bench_xsens() -> dict | None:
+    """The real Xsens recording through `calibrate_session` (imu_tk's settings)."""
+    xsens = ROOT.parent / "shared" / "data" / "imu_tk-xsens"
+    if not (xsens / "xsens_acc.mat").exists():
+        return None
+    import tempfile
+    import warnings
+
+    from sweepmap.calibration.run import calibrate_session
+    from sweepmap.calibration.scalar import ScalarFieldCalibrator, leave_one_out_rmse
+    from sweepmap.io.importer import import_tables
+    from sweepmap.io.session import read_session
+
+    g = 9.81744
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = Path(tmp) / "xsens"
+        import_tables(
+            [xsens / "xsens_acc.mat", xsens / "xsens_gyro.mat"],
+            [["time", "acc_x", "acc_y", "acc_z"], ["time", "gyro_x", "gyro_y", "gyro_z"]],
+            "counts",
+            out,
+        )
+        session = read_session(out)
+        t0 = time.perf_counter()
+        run = calibrate_session(session, gravity=g, initial_static_s=50.0)
+        seconds = time.perf_counter() - t0
+        means = run.intervals.mean
+        ts = ScalarFieldCalibrator(g, method="thin-shell", max_iter=300).fit(means)
+        lm = ScalarFieldCalibrator(g, method="lm").fit(means)
+        loo = leave_one_out_rmse(means, g)
+    acc, gyro = run.calibration.accelerometer, run.calibration.gyroscope
+    return {
+        "intervals": len(means),
+        "acc_rmse_g": acc.rmse_after / g,
+        "acc_inv_sf": (1 / acc.scale).tolist(),
+        "acc_bias_offset": (acc.bias - 32768).tolist(),
+        "loo_rmse_g": loo / g,
+        "lm_ts_max_sd": float(np.max(np.abs(ts.params_ - lm.params_) / lm.params_sd_)),
+        "ts_rmse_g": ts.rmse_after_ / g,
+        "ts_iter": int(ts.n_iter_),
+        "lm_iter": int(lm.n_iter_),
+        "gyro_inv_sf": (1 / gyro.scale).tolist(),
+        "gyro_residual_deg": gyro.rmse_after,
+        "gyro_residual_before_deg": gyro.rmse_before,
+        "seconds": seconds,
+    }
+
+
+def _one_seed(seed: int) -> dict:
+    import warnings
+
+    from sweepmap.calibration.run import calibrate_session
+    from sweepmap.calibration.scalar import ScalarFieldCalibrator
+    from sweepmap.sim.scenario import load_scenario
+    from sweepmap.sim.simulate import simulate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s = simulate(load_scenario("calibration", seed=seed))
+        run = calibrate_session(s)
+        ts = ScalarFieldCalibrator(run.gravity, method="thin-shell", max_iter=300)
+        sigma = float(np.median(run.intervals.std / np.sqrt(run.intervals.count)[:, None]))
+        ts.fit(run.intervals.mean, sigma=sigma)
+    e = s.truth.sensor_errors
+    acc = run.calibration.accelerometer
+    z = np.concatenate(
+        [
+            (acc.misalignment - e["accelerometer_misalignment"]) / acc.misalignment_sd,
+            (acc.scale - e["accelerometer_scale"]) / acc.scale_sd,
+            (acc.bias - e["accelerometer_bias"]) / acc.bias_sd,
+        ]
+    )
+    lm_params = np.concatenate([acc.misalignment, acc.scale, acc.bias])
+    lm_sd = np.concatenate([acc.misalignment_sd, acc.scale_sd, acc.bias_sd])
+    return {
+        "z": z.tolist(),
+        "rmse": acc.rmse_after,
+        "floor": sigma,
+        "ts_lm": (np.abs(ts.params_ - lm_params) / lm_sd).max().item(),
+        "lm_iter": acc.iterations,
+        "ts_iter": int(ts.n_iter_),
+    }
+
+
+def bench_consistency(seeds: int) -> dict:
+    """End to end: simulate the calibration preset, calibrate, compare with the drawn truth."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from scipy import stats
+
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        rows = list(pool.map(_one_seed, range(seeds)))
+    z = np.array([r["z"] for r in rows])
+    ssq = np.sum(z**2, axis=0)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], seeds)
+    rmse_ratio = np.array([r["rmse"] / r["floor"] for r in rows])
+    return {
+        "seeds": seeds,
+        "ssq": ssq.tolist(),
+        "band": [float(lo), float(hi)],
+        "pass": bool(np.all((ssq > lo) & (ssq < hi))),
+        "rmse_ratio_median": float(np.median(rmse_ratio)),
+        "rmse_ratio_max": float(rmse_ratio.max()),
+        "ts_lm_max": float(max(r["ts_lm"] for r in rows)),
+        "lm_iter": [int(min(r["lm_iter"] for r in rows)), int(max(r["lm_iter"] for r in rows))],
+        "ts_iter": [int(min(r["ts_iter"] for r in rows)), int(max(r["ts_iter"] for r in rows))],
+    }
+
+
+def _xsens_rows(xs: dict | None) -> str:
+    if xs is None:
+        return "| Xsens recording | not run: ../shared/data/imu_tk-xsens is absent | |"
+    f = ", ".join
+    return "\n".join(
+        [
+            f"| Xsens (real, raw counts; g = 9.81744, 50 s initial static): static intervals | {xs['intervals']} | >= 35 |",
+            f"| Xsens accelerometer: RMSE of |g| over the interval means | **{xs['acc_rmse_g']:.2e} g** | <= 1.2e-4 g |",
+            f"| Xsens accelerometer: leave-one-interval-out cross-validated RMSE | {xs['loo_rmse_g']:.2e} g | reported |",
+            f"| Xsens accelerometer 1/SF [counts/(m/s^2)] | {f(f'{v:.1f}' for v in xs['acc_inv_sf'])} | 405-425 |",
+            f"| Xsens accelerometer bias - 32768 [counts] | {f(f'{v:+.0f}' for v in xs['acc_bias_offset'])} | within 1500 |",
+            f"| Xsens LM vs Thin-Shell | max difference {xs['lm_ts_max_sd']:.4f} sd; Thin-Shell RMSE {xs['ts_rmse_g']:.2e} g after {xs['ts_iter']} sweeps, LM {xs['lm_iter']} Jacobians | agree |",
+            f"| Xsens gyroscope 1/SF [counts/(rad/s)] | {f(f'{v:.0f}' for v in xs['gyro_inv_sf'])} | 4600-4950 |",
+            f"| Xsens gyroscope gravity-direction residual | **{xs['gyro_residual_deg']:.3f} deg** (start {xs['gyro_residual_before_deg']:.2f} deg) | <= 0.55 deg |",
+            f"| whole `calibrate_session` on the Xsens log (51175 samples) | {xs['seconds']:.1f} s | reported |",
+        ]
+    )
+
+
+def _consistency_rows(c: dict) -> str:
+    names = ["a_yx", "a_zx", "a_zy", "SF_x", "SF_y", "SF_z", "b_x", "b_y", "b_z"]
+    ssq = ", ".join(f"{n} {v:.0f}" for n, v in zip(names, c["ssq"], strict=True))
+    return "\n".join(
+        [
+            f"| simulated `calibration` preset, {c['seeds']} seeds (ADIS16405), sum of squared normalised accelerometer errors against truth/sensor_errors.toml | {ssq} | each in the two-sided 1 % chi2({c['seeds']}) band {c['band'][0]:.0f}-{c['band'][1]:.0f}: {'pass' if c['pass'] else 'FAIL'} |",
+            f"| the same: RMSE after / averaged noise floor | median {c['rmse_ratio_median']:.2f}, max {c['rmse_ratio_max']:.2f} | <= 1.5 |",
+            f"| the same: Thin-Shell vs LM | max {c['ts_lm_max']:.3f} sd | within their uncertainties |",
+            f"| the same: iterations | LM {c['lm_iter'][0]}-{c['lm_iter'][1]} Jacobians; Thin-Shell {c['ts_iter'][0]}-{c['ts_iter'][1]} sweeps (from the ellipsoid start; from the nominal start as the thesis counts, see tests/test_calibration_scalar.py: LM 1-2, TS 5-7) | thesis Table IV: LM 1-2, TS 6-9 |",
+        ]
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="BENCHMARKS.md")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=100)
     args = parser.parse_args()
     print("benchmark: simulate a 10-minute pinpoint session with 20 targets ...", flush=True)
     sim = bench_simulator(args.repeats)
     print(json.dumps(sim, indent=2))
+    print("benchmark: kernels (fields, soil, calibration fits) ...", flush=True)
+    kern = bench_kernels()
+    print(json.dumps(kern, indent=2))
+    print("benchmark: the Xsens recording ...", flush=True)
+    xs = bench_xsens()
+    print(json.dumps(xs, indent=2))
+    print(f"benchmark: {args.seeds} simulated calibrations against truth ...", flush=True)
+    cons = bench_consistency(args.seeds)
+    print(json.dumps(cons, indent=2))
     verdict = "meets" if sim["median_s"] <= 30.0 else "MISSES"
     text = f"""# Benchmarks
 
@@ -124,6 +326,22 @@ machines as a ratio.
 How: `sweepmap.sim.simulate.simulate(load_scenario("pinpoint", seed=k, duration_s=600,
 count_targets=17))` (the preset's 3 targets + 17 random ones), timed with `time.perf_counter`
 around the call (scenario loading and Python start-up excluded; writing the files excluded).
+
+## Physics kernels (one core, median of 3)
+
+| figure | value |
+|---|---|
+| Biot-Savart fields of both D's at 1e6 points (`physics.head.coil_fields_b`, numba) | {kern["field_s"]:.2f} s ({1e6 / kern["field_s"]:.3g} points/s) |
+| soil signal at 1e5 poses (`physics.soil.soil_signal`, table interpolation + random fields) | {kern["soil_s"]:.2f} s |
+
+## Calibration (issue 3)
+
+| figure | value | goal |
+|---|---|---|
+| Levenberg-Marquardt fit of the 36 positions of a simulated `calibration` session (`ScalarFieldCalibrator`, median of 30, one core) | **{kern["lm"] * 1e3:.2f} ms** ({kern["lm_iter"]} Jacobian evaluations) | <= 0.2 s: {"meets" if kern["lm"] <= 0.2 else "MISSES"} |
+| Thin-Shell fit of the same 36 positions | {kern["thin-shell"] * 1e3:.1f} ms ({kern["thin-shell_iter"]} sweeps from the ellipsoid start) | reported |
+{_xsens_rows(xs)}
+{_consistency_rows(cons)}
 """
     Path(args.out).write_text(text)
     print(f"wrote {args.out}")

@@ -10,7 +10,6 @@ recording of imu_tk the figures published for it must be reproduced.
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from pathlib import Path
 
@@ -229,20 +228,6 @@ def test_iteration_counts_match_table_iv() -> None:
     )
     assert max(lm_counts) <= 2
     assert 5 <= np.median(ts_counts) <= 8
-
-
-def test_lm_speed() -> None:
-    rng = np.random.default_rng(0)
-    truth = draw_triad(ADIS16405.accelerometer, rng, rng)
-    y_m = distort(truth, thesis_positions(G, rng, 3.0)) + rng.normal(0, 5e-3, (36, 3))
-    times = []
-    for _ in range(20):
-        t0 = time.perf_counter()
-        ScalarFieldCalibrator(G).fit(y_m)
-        times.append(time.perf_counter() - t0)
-    median = float(np.median(times))
-    print(f"LM fit of 36 positions: median {median * 1e3:.2f} ms over 20 runs")
-    assert median < 0.2
 
 
 def test_leave_one_out_exceeds_the_fit_residual() -> None:

@@ -277,9 +277,12 @@ def _truth_static_spans(session: Session, rate_limit: float) -> tuple[IntArray, 
 def test_simulated_routine(calibration_session: Session) -> None:
     """The initial static period plus one interval per position: 1 + 36 = 37."""
     imu = calibration_session.imu
-    iv = detect_static_intervals(imu.time, imu.acc_i, 10.0, gyro=imu.gyro_i)
+    from sweepmap.sim.scenario import load_scenario
+
+    initial = float(load_scenario("calibration").motion["initial_static_s"])
+    iv = detect_static_intervals(imu.time, imu.acc_i, initial, gyro=imu.gyro_i)
     assert len(iv) == 37
-    assert iv.duration[0] == pytest.approx(10.0, abs=0.4)
+    assert iv.duration[0] == pytest.approx(initial, abs=0.4)
     # truth static: rate below 0.01 rad/s (0.57 deg/s, the gyro's per-sample noise); the
     # smooth onset of a turn reaches it 0.1-0.2 s after its scheduled start
     s, e = _truth_static_spans(calibration_session, 0.01)
@@ -291,7 +294,7 @@ def test_simulated_routine(calibration_session: Session) -> None:
     s0, e0 = _truth_static_spans(calibration_session, 1e-6)
     assert np.all(iv.core_start_index >= s0) and np.all(iv.core_end_index <= e0)
     # the accelerometer alone also finds them (every series turns about a horizontal axis)
-    acc_only = detect_static_intervals(imu.time, imu.acc_i, 10.0)
+    acc_only = detect_static_intervals(imu.time, imu.acc_i, initial)
     assert len(acc_only) == 37
     # and the routine covers every quadrant of every axis
     cov = orientation_coverage(iv.mean)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import magpylib as magpy
 import numpy as np
@@ -131,19 +130,6 @@ def test_field_on_axis_of_circular_loop() -> None:
     np.testing.assert_allclose(h[:, 2], exact, rtol=2e-6)
     np.testing.assert_allclose(h[:, :2], 0.0, atol=1e-9)
     assert hd.polyline_field(_circle(a, n=2048), pts[0], 1.0).shape == (3,)
-
-
-def test_field_performance(head: hd.DoubleDHead) -> None:
-    rng = np.random.default_rng(0)
-    pts = rng.uniform(-0.3, 0.3, (1_000_000, 3))
-    pts[:, 2] -= 0.35
-    hd.coil_fields_b(head, pts[:10])  # compile
-    t0 = time.perf_counter()
-    hd.coil_fields_b(head, pts)
-    dt = time.perf_counter() - t0
-    print(f"\ncoil_fields_b: 1e6 points (TX and RX, {head.tx_vertices_b.shape[0] - 1} segments "
-          f"each) in {dt:.2f} s = {1e6 / dt:.3g} points/s")
-    assert dt < 5.0
 
 
 # --- response --------------------------------------------------------------------------------

@@ -227,6 +227,7 @@ def test_calibration_preset_has_no_detector_and_36_positions():
     s = simulate(load_scenario("calibration", seed=0))
     assert s.detector is None and s.range is None and s.config.kind == "calibration"
     rate = np.linalg.norm(s.imu.gyro_i - np.median(s.imu.gyro_i[:500], axis=0), axis=1)
+    rate = np.convolve(rate, np.ones(21) / 21, mode="same")  # 0.2 s: no noise flips at 0.2
     moving = rate > 0.2
     starts = np.flatnonzero(np.diff(moving.astype(int)) == 1)
     assert len(starts) == 36

@@ -234,6 +234,18 @@ def calibrate_session(
             f"roll {math.degrees(float(roll)):.2f} deg"
         )
 
+    if noise is not None:
+        # the fitted bias is the session's mean bias; against the turn-on bias it also carries
+        # the in-run bias drift, which the white-noise fit uncertainty leaves out
+        # (bias in raw units, bias instability in calibrated units)
+        acc_cal = replace(
+            acc_cal, bias_sd=np.hypot(acc_cal.bias_sd, noise.acc_bias_instability / acc_cal.scale)
+        )
+        gyro_cal = replace(
+            gyro_cal,
+            bias_sd=np.hypot(gyro_cal.bias_sd, noise.gyro_bias_instability / gyro_cal.scale),
+        )
+
     calibration = Calibration(
         sensor=sensor or "unnamed IMU",
         created=dt.datetime.now(dt.UTC).replace(microsecond=0),
