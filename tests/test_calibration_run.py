@@ -120,3 +120,25 @@ def test_cli_calibrate_then_process_applies_it(tmp_path):
         app, ["process", str(sim), "--out", str(tmp_path / "o2"), "--calibration", str(bad)]
     )
     assert result.exit_code == 1 and "format" in result.output
+
+
+def test_six_poses_are_refused_with_the_reason(tmp_path):
+    """GIVEN a routine of 90 deg turns (12 poses but only 6 directions, each axis up and down,
+    as a Ferraris routine), WHEN the 9-parameter calibration is asked for, THEN it refuses,
+    saying why, instead of fitting noise."""
+    from dataclasses import replace as _replace
+
+    from sweepmap.calibration.run import distinct_directions
+
+    sc = load_scenario("calibration", seed=1)
+    s = simulate(
+        _replace(
+            sc,
+            motion={"pattern": "calibration", "positions_per_axis": 4, "initial_static_s": 10.0},
+            duration_s=70.0,
+        )
+    )
+    with pytest.raises(ValueError, match="distinct orientations"):
+        calibrate_session(s)
+    assert distinct_directions(np.eye(3)) == 3
+    assert distinct_directions(np.array([[1.0, 0, 0], [1.0, 0.01, 0]])) == 1

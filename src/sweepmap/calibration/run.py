@@ -41,6 +41,20 @@ Progress = Callable[[str, float], None]
 
 #: Below this the initial static is too short for an Allan deviation worth storing [s].
 MIN_NOISE_STATIC_S = 20.0
+#: Fewer distinct gravity directions than this cannot determine the 9 parameters (a Ferraris
+#: six-pose routine gives 6) [-].
+MIN_DISTINCT_DIRECTIONS = 9
+
+
+def distinct_directions(vectors: FloatArray, separation_deg: float = 10.0) -> int:
+    """How many of the (K, 3) vectors point more than ``separation_deg`` apart (greedy)."""
+    u = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+    cos_sep = math.cos(math.radians(separation_deg))
+    kept: list[FloatArray] = []
+    for v in u:
+        if all(float(v @ w) < cos_sep for w in kept):
+            kept.append(v)
+    return len(kept)
 
 
 @dataclass(frozen=True)
@@ -135,7 +149,15 @@ def calibrate_session(
             f"only {k} static intervals found; the scalar-field fit needs at least 10 "
             "(the thesis uses 36: hold each pose still for >= 2 s)"
         )
-    coverage = orientation_coverage(intervals.mean - initial_guess(intervals.mean)[0])
+    centred = intervals.mean - initial_guess(intervals.mean)[0]
+    n_dirs = distinct_directions(centred)
+    if n_dirs < MIN_DISTINCT_DIRECTIONS:
+        raise ValueError(
+            f"the {k} static intervals hold only {n_dirs} distinct orientations (10 deg apart); "
+            f"the 9-parameter fit needs at least {MIN_DISTINCT_DIRECTIONS} (the thesis uses 36: "
+            "3 x 12 turns of 30 deg about x, y and z)"
+        )
+    coverage = orientation_coverage(centred)
     notes.extend(coverage.warnings)
 
     say("accelerometer", 0.2)
