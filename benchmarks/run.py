@@ -247,6 +247,7 @@ def bench_consistency(seeds: int) -> dict:
         "ssq": ssq.tolist(),
         "band": [float(lo), float(hi)],
         "pass": bool(np.all((ssq > lo) & (ssq < hi))),
+        "z_sd": z.std(axis=0).tolist(), "z_mean": z.mean(axis=0).tolist(),
         "rmse_ratio_median": float(np.median(rmse_ratio)),
         "rmse_ratio_max": float(rmse_ratio.max()),
         "ts_lm_max": float(max(r["ts_lm"] for r in rows)),
@@ -280,11 +281,31 @@ def _consistency_rows(c: dict) -> str:
     return "\n".join(
         [
             f"| simulated `calibration` preset, {c['seeds']} seeds (ADIS16405), sum of squared normalised accelerometer errors against truth/sensor_errors.toml | {ssq} | each in the two-sided 1 % chi2({c['seeds']}) band {c['band'][0]:.0f}-{c['band'][1]:.0f}: {'pass' if c['pass'] else 'FAIL'} |",
-            f"| the same: RMSE after / averaged noise floor | median {c['rmse_ratio_median']:.2f}, max {c['rmse_ratio_max']:.2f} | <= 1.5 |",
+            "| the same: sd of the normalised errors (1 = the reported uncertainties are right) | "
+        + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, c["z_sd"], strict=True))
+        + " (mean " + ", ".join(f"{v:+.2f}" for v in c["z_mean"]) + ") | ~1 |",
+        f"| the same: RMSE after / averaged noise floor | median {c['rmse_ratio_median']:.2f}, max {c['rmse_ratio_max']:.2f} | <= 1.5 |",
             f"| the same: Thin-Shell vs LM | max {c['ts_lm_max']:.3f} sd | within their uncertainties |",
             f"| the same: iterations | LM {c['lm_iter'][0]}-{c['lm_iter'][1]} Jacobians; Thin-Shell {c['ts_iter'][0]}-{c['ts_iter'][1]} sweeps (from the ellipsoid start; from the nominal start as the thesis counts, see tests/test_calibration_scalar.py: LM 1-2, TS 5-7) | thesis Table IV: LM 1-2, TS 6-9 |",
         ]
     )
+
+
+ACCEPTANCE_TESTS = (
+    "tests/test_alignment.py::test_compass_acceptance_thesis_table_ii",
+    "tests/test_inclinometer.py::test_levelling_acceptance_synthetic",
+    "tests/test_inclinometer.py::test_simulated_tilt_table_calibration_and_levelling",
+    "tests/test_imprint_realism.py::test_table1_vertical_gain_fit",
+    "tests/test_imprint_realism.py::test_table1_lateral_profile",
+)
+
+
+def acceptance_prints() -> str:
+    """Run the acceptance tests that print their figures and keep what they print."""
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider",
+                          *ACCEPTANCE_TESTS], capture_output=True, text=True, cwd=ROOT)
+    lines = [ln for ln in out.stdout.splitlines() if ln.strip() and not ln.startswith("====")]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -343,6 +364,13 @@ around the call (scenario loading and Python start-up excluded; writing the file
 {_xsens_rows(xs)}
 {_consistency_rows(cons)}
 """
+    print("benchmark: figures printed by the acceptance tests ...", flush=True)
+    text += (
+        "\n## Figures printed by the acceptance tests\n\n"
+        "`pytest -s` of " + ", ".join(f"`{t.split('::')[1]}`" for t in ACCEPTANCE_TESTS)
+        + " (compass heading RMSE by tilt, levelling with the inclinometer, the imprint against "
+        "Table I of Novacek et al. 2013):\n\n```\n" + acceptance_prints() + "\n```\n"
+    )
     Path(args.out).write_text(text)
     print(f"wrote {args.out}")
 

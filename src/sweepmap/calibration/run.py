@@ -165,12 +165,14 @@ def calibrate_session(
     if raw_units == "counts":  # 'before' = the best sphere: a bias and one common scale
         b0, radii = initial_guess(intervals.mean)
         nominal = (b0, np.full(3, g / float(np.mean(radii))))
-    acc_sigma = intervals.std / np.sqrt(intervals.count)[:, None]
+    # sigma=None: the uncertainties scale with the fit's own residuals, which hold every
+    # pose-to-pose error (white noise, the in-run bias drift between poses, quantisation);
+    # the white noise of the means alone underestimates them
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         acc_fit = ScalarFieldCalibrator(
             reference_magnitude=g, method=method, max_iter=300 if method == "thin-shell" else 100
-        ).fit(intervals.mean, sigma=float(np.median(acc_sigma)), nominal=nominal)
+        ).fit(intervals.mean, sigma=None, nominal=nominal)
     notes.extend(f"accelerometer: {w.message}" for w in caught)
     acc_cal = acc_fit.to_triad_calibration("m/s^2", static_intervals=k)
     acc_means_cal = acc_fit.transform(intervals.mean)
@@ -257,12 +259,11 @@ def calibrate_session(
         )
 
     if noise is not None:
-        # the fitted bias is the session's mean bias; against the turn-on bias it also carries
-        # the in-run bias drift, which the white-noise fit uncertainty leaves out
-        # (bias in raw units, bias instability in calibrated units)
-        acc_cal = replace(
-            acc_cal, bias_sd=np.hypot(acc_cal.bias_sd, noise.acc_bias_instability / acc_cal.scale)
-        )
+        # The session's mean bias differs from the turn-on bias by the in-run bias drift,
+        # which the poses cannot tell apart: add B to the bias in quadrature. (B from a short
+        # static is an upper bound, so this errs on the side of caution.)
+        b_raw = noise.acc_bias_instability / np.abs(acc_cal.scale)  # raw units
+        acc_cal = replace(acc_cal, bias_sd=np.hypot(acc_cal.bias_sd, b_raw))
         gyro_cal = replace(
             gyro_cal,
             bias_sd=np.hypot(gyro_cal.bias_sd, noise.gyro_bias_instability / gyro_cal.scale),
