@@ -120,3 +120,21 @@ def test_bad_files_name_the_key(tmp_path, edit, needle):
 def test_missing_file(tmp_path):
     with pytest.raises(CalibrationFileError, match="no such"):
         read_calibration(tmp_path / "none.toml")
+
+
+def test_calibrators_follow_the_estimator_contract():
+    """Parameters in __init__ stored unchanged, get_params/set_params round trip, unknown
+    parameters refused (scikit-learn's contract)."""
+    from sweepmap.calibration.gyro import GyroCalibrator
+    from sweepmap.calibration.inclinometer import InclinometerCalibrator
+    from sweepmap.calibration.magnetometer import MagnetometerCalibrator
+    from sweepmap.calibration.scalar import ScalarFieldCalibrator
+
+    for est in (ScalarFieldCalibrator(9.81, method="thin-shell"), GyroCalibrator(bias_from="all"),
+                MagnetometerCalibrator(k_sigma=3.0), InclinometerCalibrator()):
+        params = est.get_params()
+        assert type(est)(**params).get_params() == params
+        assert est.set_params(**params) is est
+        with pytest.raises(ValueError, match="unknown parameter"):
+            est.set_params(not_a_parameter=1)
+        assert repr(est).startswith(type(est).__name__ + "(")

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares, minimize_scalar
 
 from sweepmap import rotations
+from sweepmap.calibration.estimator import Estimator
 from sweepmap.calibration.static import StaticIntervals
 from sweepmap.conventions import DEG
 
@@ -140,7 +141,7 @@ def _angle(u: FloatArray, v: FloatArray) -> FloatArray:
     return np.asarray(np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), np.sum(u * v, axis=-1)))
 
 
-class GyroCalibrator:
+class GyroCalibrator(Estimator):
     """Multi-position gyroscope calibration without a rate table (Tedaldi et al. 2014).
 
     Follows the scikit-learn estimator contract: parameters are stored by ``__init__``
@@ -227,29 +228,6 @@ class GyroCalibrator:
         self.method = method
         self.estimate_rotation = estimate_rotation
         self.initial_scale = initial_scale
-
-    # --- scikit-learn style parameter access ---------------------------------------------------
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """The constructor parameters (scikit-learn contract)."""
-        return {
-            "bias_from": self.bias_from,
-            "method": self.method,
-            "estimate_rotation": self.estimate_rotation,
-            "initial_scale": self.initial_scale,
-        }
-
-    def set_params(self, **params: Any) -> GyroCalibrator:
-        """Set constructor parameters (scikit-learn contract); returns self."""
-        valid = self.get_params()
-        for key, value in params.items():
-            if key not in valid:
-                raise ValueError(f"unknown parameter {key!r}")
-            setattr(self, key, value)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"GyroCalibrator({args})"
 
     # --- the model ---------------------------------------------------------------------------
     @staticmethod

@@ -60,6 +60,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sweepmap.calibration.alignment import level, specific_force_at_rest
+from sweepmap.calibration.estimator import Estimator
 from sweepmap.calibration.model import InclinometerCorrection
 from sweepmap.conventions import DEG
 from sweepmap.physics.inclinometer import (
@@ -196,7 +197,7 @@ def _as_pairs(x: ArrayLike, name: str) -> FloatArray:
     return a
 
 
-class InclinometerCalibrator:
+class InclinometerCalibrator(Estimator):
     """Transfer and cross-axis corrections of a dual-axis inclinometer (thesis 5.2.3).
 
     scikit-learn contract: parameters here, ``fit`` returns self, fitted attributes end in

@@ -58,6 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
 from sweepmap import rotations
+from sweepmap.calibration.estimator import Estimator
 from sweepmap.calibration.model import TriadCalibration
 from sweepmap.conventions import DEG
 from sweepmap.physics import earth
@@ -333,7 +334,7 @@ def disturbance_check(
     )
 
 
-class MagnetometerCalibrator:
+class MagnetometerCalibrator(Estimator):
     """Hard and soft iron, alignment to the accelerometer and a disturbance check.
 
     Follows the scikit-learn estimator contract: parameters here, ``fit`` returns self,

@@ -45,6 +45,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
+from sweepmap.calibration.estimator import Estimator
+
 FloatArray = NDArray[np.float64]
 
 #: Order of :attr:`ScalarFieldCalibrator.params_` (that of the thesis' Table II).
@@ -281,7 +283,7 @@ def _settled(history: list[float], tolerance: float) -> int:
 # --- the estimator -----------------------------------------------------------------------------
 
 
-class ScalarFieldCalibrator:
+class ScalarFieldCalibrator(Estimator):
     """Nine-parameter scalar-field calibration of a triaxial sensor (thesis section 5.2.1).
 
     Follows the scikit-learn estimator contract: the parameters are stored by ``__init__``
@@ -415,30 +417,6 @@ class ScalarFieldCalibrator:
         self.max_iter = max_iter
         self.tol = tol
         self.thin_shell_half_width = thin_shell_half_width
-
-    # -- scikit-learn style parameter access --
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """The constructor parameters (scikit-learn contract)."""
-        return {
-            "reference_magnitude": self.reference_magnitude,
-            "method": self.method,
-            "max_iter": self.max_iter,
-            "tol": self.tol,
-            "thin_shell_half_width": self.thin_shell_half_width,
-        }
-
-    def set_params(self, **params: Any) -> ScalarFieldCalibrator:
-        """Set constructor parameters (scikit-learn contract); returns self."""
-        valid = self.get_params()
-        for key, value in params.items():
-            if key not in valid:
-                raise ValueError(f"unknown parameter {key!r}")
-            setattr(self, key, value)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"ScalarFieldCalibrator({args})"
 
     # -- fitting --
     def fit(
