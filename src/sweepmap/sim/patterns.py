@@ -63,14 +63,17 @@ def _operator_head(
     rng: np.random.Generator,
     centre: tuple[float, float],
     axis: float,
-    operator_distance: float,
-    roll_amp: float,
-    pitch_sd: float,
+    params: dict[str, Any],
     speed_scale: float,
-    max_tilt: float,
     env: FloatArray,
+    roll_default_deg: float,
 ) -> Trajectory:
-    """Head held by an operator who stands ``operator_distance`` behind the sweep line."""
+    """Head held by an operator who stands ``operator_distance_m`` behind the sweep line
+    (``[motion]`` keys operator_distance_m 1.2, roll_deg, pitch_sd_deg 4, max_tilt_deg 20)."""
+    operator_distance = _p(params, "operator_distance_m", 1.2)
+    roll_amp = _p(params, "roll_deg", roll_default_deg) * DEG
+    pitch_sd = _p(params, "pitch_sd_deg", 4.0) * DEG
+    max_tilt = _p(params, "max_tilt_deg", 20.0) * DEG
     u = np.array([math.cos(axis), math.sin(axis)])
     v = np.array([-u[1], u[0]])  # left of the sweep axis: away from the operator
     e = centre[0] + along * u[0] + across * v[0]
@@ -132,21 +135,8 @@ def pinpoint(params: dict[str, Any], duration: float, rng: np.random.Generator) 
         h_hi,
     )
     speed = 2 * math.pi * half / float(np.mean(period))
-    return _operator_head(
-        t,
-        along,
-        across,
-        height,
-        rng,
-        (float(centre[0]), float(centre[1])),
-        axis,
-        _p(params, "operator_distance_m", 1.2),
-        _p(params, "roll_deg", 8.0) * DEG,
-        _p(params, "pitch_sd_deg", 4.0) * DEG,
-        speed,
-        _p(params, "max_tilt_deg", 20.0) * DEG,
-        env,
-    )
+    centre_xy = (float(centre[0]), float(centre[1]))
+    return _operator_head(t, along, across, height, rng, centre_xy, axis, params, speed, env, 8.0)
 
 
 def area_scan(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
@@ -179,21 +169,7 @@ def area_scan(params: dict[str, Any], duration: float, rng: np.random.Generator)
     height = _squash(0.10 + env * SmoothNoise.make(rng, 0.025, 0.01, 0.2)(t), h_lo, h_hi)
     centre = (float(origin[0]) + 0.5 * float(size[0]), float(origin[1]))
     speed = 2 * math.pi * half / float(np.mean(period))
-    return _operator_head(
-        t,
-        along,
-        across,
-        height,
-        rng,
-        centre,
-        0.0,
-        _p(params, "operator_distance_m", 1.2),
-        _p(params, "roll_deg", 6.0) * DEG,
-        _p(params, "pitch_sd_deg", 4.0) * DEG,
-        speed,
-        _p(params, "max_tilt_deg", 20.0) * DEG,
-        env,
-    )
+    return _operator_head(t, along, across, height, rng, centre, 0.0, params, speed, env, 6.0)
 
 
 def calibration(params: dict[str, Any], duration: float, rng: np.random.Generator) -> Trajectory:
