@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -241,8 +242,6 @@ def calibrate(
         "bias",
     ):
         table.add_column(col)
-    import math as _m
-
     for name, unit, triad in (
         ("accelerometer", "m/s^2", cal.accelerometer),
         ("gyroscope", "deg", cal.gyroscope),
@@ -256,7 +255,7 @@ def calibrate(
             f"{triad.rmse_before:.4g} {unit}",
             f"{triad.rmse_after:.4g} {unit}",
             " ".join(f"{v:.6g}" for v in triad.scale),
-            " ".join(f"{_m.degrees(v):.3f}" for v in triad.misalignment),
+            " ".join(f"{math.degrees(v):.3f}" for v in triad.misalignment),
             " ".join(f"{v:.5g}" for v in triad.bias),
         )
     console.print(table)
@@ -272,8 +271,8 @@ def calibrate(
     if run.alignment is not None:
         a = run.alignment
         console.print(
-            f"initial alignment: yaw {_m.degrees(a.yaw):.2f}, pitch {_m.degrees(a.pitch):.2f}, "
-            f"roll {_m.degrees(a.roll):.2f} deg"
+            f"initial alignment: yaw {math.degrees(a.yaw):.2f}, pitch {math.degrees(a.pitch):.2f}, "
+            f"roll {math.degrees(a.roll):.2f} deg"
         )
     for note in run.warnings:
         err.print(f"[yellow]warning:[/] {note}", highlight=False)

@@ -301,8 +301,3 @@ def _nominal_apply(raw: FloatArray, nominal: tuple[FloatArray, FloatArray] | Non
         return raw
     bias, scale = nominal
     return np.asarray((raw - bias) * scale)
-
-
-def with_source(run: CalibrationRun, source: str) -> CalibrationRun:
-    """The same run with another ``source`` recorded in its calibration."""
-    return replace(run, calibration=replace(run.calibration, source=source))

@@ -12,7 +12,7 @@ Noise densities N are continuous-time (units/sqrt(Hz)); a sample at rate fs carr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,6 +71,8 @@ class ImuSpec:
 #: accelerometer's in its Table 1 of section 5.2.3. Factory-calibrated scale and alignment
 #: residuals are taken from the thesis' own calibration results (section 5.2.2, Table I:
 #: SF within 0.2 %, non-orthogonality up to 0.16 deg for the ACC, 0.66 deg for the MAG).
+#: The datasheet's initial bias error (50 mg, 3 deg/s) is the device's constant bias here; its
+#: turn-on-to-turn-on repeatability is not in the datasheet and is taken as a tenth of it.
 ADIS16405 = ImuSpec(
     name="adis16405",
     accelerometer=TriadErrors(
@@ -235,18 +237,6 @@ def draw_magnetometer(spec: ImuSpec, device_rng: np.random.Generator) -> Magneto
     soft = np.eye(3) + device_rng.normal(0, spec.soft_iron, (3, 3))
     soft = 0.5 * (soft + soft.T)  # soft iron is a symmetric permeability tensor
     return MagnetometerTruth(device_rng.normal(0, spec.hard_iron_ut, 3), soft)
-
-
-def with_ideal(spec: ImuSpec) -> ImuSpec:
-    """The same IMU with every error removed (kept for symmetry with the presets)."""
-    return replace(
-        spec,
-        accelerometer=TriadErrors(),
-        gyroscope=TriadErrors(),
-        magnetometer=TriadErrors(),
-        hard_iron_ut=0.0,
-        soft_iron=0.0,
-    )
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from sweepmap.physics import head as headmod
 from sweepmap.physics import soil as soilmod
 from sweepmap.sim import patterns, sensors
 from sweepmap.sim.motion import Trajectory, imu_kinematics
-from sweepmap.sim.scenario import Scenario, ScenarioError, TargetSpec
+from sweepmap.sim.scenario import RandomTargets, Scenario, ScenarioError, TargetSpec
 from sweepmap.sim.targets import Part, marker_parts, random_targets, target_parts, truth_target
 from sweepmap.types import (
     DetectorData,
@@ -392,8 +392,6 @@ def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Sce
     ``marker = "ID"`` (one of the parent's markers, re-centred at the origin) or
     ``target = {kind, material, diameter_m, depth_m}``; ``speed_m_s``, ``height_m``,
     ``lateral_offset_m``, ``duration_s``."""
-    from sweepmap.sim.scenario import TargetSpec as _T
-
     markers: tuple = ()
     targets: tuple = ()
     if "marker" in ref:
@@ -404,7 +402,7 @@ def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Sce
     elif "target" in ref:
         t = dict(ref["target"])  # type: ignore[call-overload]
         targets = (
-            _T(
+            TargetSpec(
                 str(t.get("id", "REF")),
                 str(t.get("kind", "sphere")),
                 str(t.get("material", "chrome-steel")),
@@ -426,8 +424,6 @@ def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Sce
         "lateral_offset_m": float(ref.get("lateral_offset_m", 0.0)),  # type: ignore[arg-type]
         "start_m": -0.5 * speed * duration,
     }
-    from sweepmap.sim.scenario import RandomTargets
-
     return replace(
         parent,
         name=f"{parent.name}-ref{k + 1}",
