@@ -275,6 +275,54 @@ class Truth:
 
 
 @dataclass(frozen=True)
+class MarkerFixes:
+    """Marker fixes from the detector signal: the markers stage's output, the navigation's
+    absolute aiding (thesis section 5.1.3; docs/outputs.md ``marker_fixes.csv``).
+
+    One row per detected, identified marker pass. The fix says: at ``time`` the coil centre
+    was at ``position_n`` -- precise along the marker axis, coarse across it.
+
+    Attributes
+    ----------
+    time : (N,) float, s
+        When the coil centre passed the marker centre (session time base).
+    marker_id : (N,) str
+        The identified marker (markers.toml id).
+    position_n : (N, 2) float, m
+        Easting and northing of the coil centre at ``time``.
+    axis : (N,) float, rad
+        The marker's axis, counter-clockwise from +easting; "along" is this direction,
+        "across" is 90 degrees to its left.
+    speed : (N,) float, m/s
+        Signed along-axis speed of the coil centre at the transit.
+    lateral_offset : (N,) float, m
+        Fitted across-axis offset of the coil centre from the marker centre.
+    height : (N,) float, m
+        Fitted (or range-measured) coil-centre height above the marker; NaN when unknown.
+    sd_time, sd_along, sd_across, sd_speed : (N,) float, s, m, m, m/s
+        1-sigma uncertainties.
+    score : (N,) float
+        Match score of the identification, 0-1.
+    """
+
+    time: FloatArray
+    marker_id: NDArray[np.str_]
+    position_n: FloatArray
+    axis: FloatArray
+    speed: FloatArray
+    lateral_offset: FloatArray
+    height: FloatArray
+    sd_time: FloatArray
+    sd_along: FloatArray
+    sd_across: FloatArray
+    sd_speed: FloatArray
+    score: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+
+@dataclass(frozen=True)
 class Finding:
     """One problem found in the input: where it is and what it is.
 
