@@ -15,10 +15,13 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,bench]'
 	touch $(STAMP)
 
+# the demo's IMU (device_seed 1) is first calibrated in the field routine, as a user would
 demo: install
+	$(BIN)/sweepmap simulate calibration --out $(DEMO)/calibration-session --seed 1 --overwrite
+	$(BIN)/sweepmap calibrate $(DEMO)/calibration-session --out $(DEMO)/calibration.toml
 	$(BIN)/sweepmap simulate pinpoint --out $(DEMO)/session --seed 1 --overwrite
 	$(BIN)/sweepmap inspect $(DEMO)/session
-	$(BIN)/sweepmap process $(DEMO)/session --out $(DEMO)/results
+	$(BIN)/sweepmap process $(DEMO)/session --out $(DEMO)/results --calibration $(DEMO)/calibration.toml
 
 test: install
 	$(BIN)/python -m pytest -q -n 2

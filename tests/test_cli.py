@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from sweepmap.cli import app
+from sweepmap.conventions import TRAJECTORY_OUTPUT_COLUMNS
 from sweepmap.io.session import read_session
 
 runner = CliRunner()
@@ -69,8 +70,15 @@ def test_process_runs_available_stages_and_says_which_are_missing(sim_dir, tmp_p
     assert result.exit_code == 0, result.output
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["stages"]["session"] == "done"
-    assert manifest["stages"]["navigation"].startswith("not available")
-    assert not (out / "trajectory.csv").exists()  # nothing faked
+    assert manifest["stages"]["navigation"].startswith("done")
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header) == TRAJECTORY_OUTPUT_COLUMNS
+    assert (out / "nav_status.csv").exists()
+    # a lab-stand session has no markers.toml: the stage says so and writes nothing
+    assert manifest["stages"]["markers"].startswith("skipped")
+    assert not (out / "marker_fixes.csv").exists()
+    assert manifest["stages"]["imaging"].startswith("not available")
+    assert not any(out.glob("*.nc"))  # nothing faked for the stages to come
 
 
 def test_process_bad_session_names_the_problem(tmp_path):

@@ -314,13 +314,55 @@ def process(
             else "yellow"
         )
         console.print(f"  {stage:<12} [{colour}]{status}[/]")
+    if result.accuracy:
+        a = result.accuracy
+        console.print(
+            "against the simulator's truth: coil-centre horizontal RMSE "
+            f"{a['horizontal_rmse_m'] * 1e3:.1f} mm (95th percentile "
+            f"{a['horizontal_p95_m'] * 1e3:.1f} mm), vertical RMSE "
+            f"{a['vertical_rmse_m'] * 1e3:.1f} mm"
+        )
     n_warn = sum(f.severity == "warning" for f in result.findings)
+    n_files = len(result.outputs) + 1
     console.print(
-        f"wrote {out} ({', '.join([*result.outputs, 'run.json'])}); {n_warn} warnings, "
+        f"wrote {out} ({n_files} files, listed in run.json); {n_warn} warnings, "
         f"{result.seconds:.1f} s"
     )
     if result.failed:
         raise typer.Exit(1)
+
+
+markers_app = typer.Typer(help="Complex magnetic markers.", no_args_is_help=True)
+app.add_typer(markers_app, name="markers")
+
+
+@markers_app.command("design")
+def markers_design(
+    count: Annotated[int, typer.Option(help="Number of markers to propose.")] = 2,
+    discs: Annotated[str, typer.Option(help="Disc counts, comma separated.")] = "2,3,4",
+    pitch: Annotated[str, typer.Option(help="Pitches [m], comma separated, >= 0.05.")] = "0.05",
+    min_separation: Annotated[float, typer.Option(help="Guaranteed distance (0-2).")] = 0.1,
+) -> None:
+    """Rank marker codes by distinguishability and propose a set."""
+    from sweepmap.markers.design import design_markers
+
+    try:
+        design = design_markers(
+            count,
+            disc_counts=[int(k) for k in discs.split(",")],
+            pitches_m=[float(p) for p in pitch.split(",")],
+            min_separation=min_separation,
+        )
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    for c in design.ranking:
+        flag = " palindrome: no direction" if c.palindrome else ""
+        console.print(
+            f"{c.code:<14} {c.pitch_m:.3f} m  nearest {c.nearest:<16} {c.nearest_distance:.3f}"
+            f"  direction {c.direction_distance:.3f}{flag}"
+        )
+    codes = ", ".join(f"{m.id}={m.code}@{m.pitch_m:g}" for m in design.proposal)
+    console.print(f"proposal: {codes} (min separation {design.min_separation:.3f})")
 
 
 def main() -> None:

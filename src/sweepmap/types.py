@@ -358,3 +358,137 @@ class Session:
     references: dict[str, Session] = field(default_factory=dict)
     truth: Truth | None = None
     findings: tuple[Finding, ...] = ()
+
+
+# --- navigation stage (sweepmap.navigation) -------------------------------------------------
+@dataclass(frozen=True)
+class NavTrajectory:
+    """A navigated trajectory of the coil centre (filtered or smoothed).
+
+    Attributes
+    ----------
+    time : (N,) float, s -- the IMU sample times.
+    position_n : (N, 3) float, m -- coil centre, site frame (easting, northing, upward).
+    velocity_n : (N, 3) float, m/s -- coil centre.
+    quat_nb : (N, 4) float -- attitude, scalar-first, ``w >= 0``.
+    position_sd_n : (N, 3) float, m -- 1-sigma of position_n.
+    velocity_sd_n : (N, 3) float, m/s -- 1-sigma of the IMU point's velocity.
+    attitude_sd_n : (N, 3) float, rad -- 1-sigma of the site-frame attitude error (tilt about
+        east and north, heading about up).
+    acc_bias_b, gyro_bias_b : (N, 3) float, m/s^2, rad/s -- estimated residual biases, body
+        axes (subtracted from the calibrated samples).
+    acc_bias_sd_b, gyro_bias_sd_b : (N, 3) float -- their 1-sigma.
+    ground_offset : (N,) float, m -- estimated local ground height under the head.
+    """
+
+    time: FloatArray
+    position_n: FloatArray
+    velocity_n: FloatArray
+    quat_nb: FloatArray
+    position_sd_n: FloatArray
+    velocity_sd_n: FloatArray
+    attitude_sd_n: FloatArray
+    acc_bias_b: FloatArray
+    gyro_bias_b: FloatArray
+    acc_bias_sd_b: FloatArray
+    gyro_bias_sd_b: FloatArray
+    ground_offset: FloatArray
+
+
+@dataclass(frozen=True)
+class NavTelemetry:
+    """Per-measurement telemetry of the navigation filter (one row per scalar measurement).
+
+    Attributes
+    ----------
+    time : (M,) float, s -- the epoch the row was fused at.
+    source : (M,) str -- aiding source (``sweepmap.navigation.config.SOURCES``).
+    innovation : (M,) float -- measurement minus prediction (unit of the source), NaN if unused.
+    innovation_variance : (M,) float -- its predicted variance S.
+    test_ratio : (M,) float -- ``innovation^2 / (gate^2 S)``; > 1 is rejected.
+    status : (M,) int -- -1 not used (control), 0 rejected, 1 fused, 2 fused after a reset.
+    """
+
+    time: FloatArray
+    source: NDArray[np.str_]
+    innovation: FloatArray
+    innovation_variance: FloatArray
+    test_ratio: FloatArray
+    status: NDArray[np.int64]
+
+    @property
+    def fused(self) -> NDArray[np.bool_]:
+        """(M,) bool, fused (with or without a reset)."""
+        return np.asarray(self.status >= 1)
+
+
+@dataclass(frozen=True)
+class NavSourceStatus:
+    """Summary of one aiding source (the last attempted measurement and counts).
+
+    Attributes
+    ----------
+    source : str
+    innovation, innovation_variance, test_ratio : float -- of the last attempted row.
+    fused : bool -- whether the last attempted row was fused.
+    time_last_fused : float, s -- NaN if never.
+    n_fused, n_rejected, n_resets : int
+    nis_mean : float -- mean of ``innovation^2 / S`` over the fused rows (1 when consistent).
+    """
+
+    source: str
+    innovation: float
+    innovation_variance: float
+    test_ratio: float
+    fused: bool
+    time_last_fused: float
+    n_fused: int
+    n_rejected: int
+    n_resets: int
+    nis_mean: float
+
+
+@dataclass(frozen=True)
+class NavReset:
+    """A reset of the states of a source that stayed rejected past its timeout.
+
+    Attributes
+    ----------
+    time : float, s
+    source : str
+    state_change : (16,) float -- the error-state correction the reset applied (position m,
+        velocity m/s, attitude rad, acc bias m/s^2, gyro bias rad/s, ground offset m).
+    """
+
+    time: float
+    source: str
+    state_change: FloatArray
+
+
+@dataclass(frozen=True)
+class NavigationResult:
+    """Output of :func:`sweepmap.navigation.navigate`.
+
+    Attributes
+    ----------
+    filtered : NavTrajectory -- the causal filter (what a live run sees).
+    smoothed : NavTrajectory or None -- the Rauch-Tung-Striebel smoother (post-processing).
+    telemetry : NavTelemetry -- every measurement row.
+    sources : tuple of NavSourceStatus -- one per source that had rows.
+    resets : tuple of NavReset
+    static : (N,) bool -- the detected static samples.
+    turns : (K,) float, s -- the detected sweep reversals.
+    """
+
+    filtered: NavTrajectory
+    smoothed: NavTrajectory | None
+    telemetry: NavTelemetry
+    sources: tuple[NavSourceStatus, ...]
+    resets: tuple[NavReset, ...]
+    static: NDArray[np.bool_]
+    turns: FloatArray
+
+    @property
+    def best(self) -> NavTrajectory:
+        """The smoothed trajectory when available, else the filtered one."""
+        return self.smoothed if self.smoothed is not None else self.filtered

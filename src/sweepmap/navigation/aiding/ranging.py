@@ -1,0 +1,101 @@
+"""Ground-distance sensors: coil height above the ground from the slant ranges.
+
+Model. Sensor k sits at ``s_b`` (body) and looks along the unit ``d_b``; the ground under the
+head is level at ``upward = g`` (g, the ground offset, is a filter state: the local height of
+the rough surface about the mean ``upward = 0``, a first-order Gauss-Markov process in the
+distance travelled, sd ``ground_roughness_sd``, correlation ``ground_correlation_m``). With
+``a = R (s_b - l)`` and ``d = R d_b``::
+
+    range = -(p_up + a_up - g) / d_up
+
+so the tilt correction is exact (not a cosine approximation), and the Jacobian follows from
+``d(a_up)/d phi = (a_n, -a_e, 0)`` (``R = (I + [phi]x) R_hat``).
+
+Noise: the sensor's own noise plus half the roughness (the part the two footprints, 0.24 m
+apart, do not share). Vegetation returns short by centimetres: rejected by the innovation
+gate (default 5 sigma; ``gates = (("range", 3.0),)`` tightens it). Control: the compiled
+filter fuses a sensor again
+only after the head moved ``range_spacing_m`` (consecutive readings over one spot carry the
+same ground error) and only when the sensor looks down (``d_up < -0.5``).
+
+Row parameters: ``par[0:3]`` s_b, ``par[3:6]`` d_b, ``par[6]`` sensor index, ``par[7]`` the
+spacing [m].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from sweepmap.navigation.aiding.rows import KIND_RANGE, Rows, empty_rows, make_rows, nearest_epoch
+from sweepmap.navigation.config import RANGE, NavigationConfig
+from sweepmap.navigation.strapdown import quat_to_matrix
+from sweepmap.types import FloatArray, RangeData, RangeSensorConfig
+
+MAX_SENSORS = 16
+
+
+def range_control(
+    data: RangeData | None,
+    sensors: tuple[RangeSensorConfig, ...],
+    imu_time: FloatArray,
+    config: NavigationConfig,
+) -> Rows:
+    """One row per finite reading inside the IMU log (each its own group)."""
+    if data is None or not sensors or len(data.time) == 0:
+        return empty_rows()
+    tables = []
+    t = np.asarray(data.time, float)
+    inside = (t > imu_time[0]) & (t < imu_time[-1])
+    var = config.range_noise_sd**2 + (0.5 * config.ground_roughness_sd) ** 2
+    for k, s in enumerate(sensors[:MAX_SENSORS]):
+        ok = inside & np.isfinite(data.ranges[:, k]) & (data.ranges[:, k] > 0)
+        idx = np.flatnonzero(ok)
+        n = len(idx)
+        par = np.zeros((n, 8))
+        par[:, 0:3] = s.position_b
+        par[:, 3:6] = s.direction_b
+        par[:, 6] = k
+        par[:, 7] = config.range_spacing_m
+        tables.append(
+            make_rows(
+                nearest_epoch(imu_time, t[idx]),
+                np.arange(n) + k * len(t),
+                RANGE,
+                KIND_RANGE,
+                data.ranges[idx, k],
+                np.full(n, var),
+                par,
+                t[idx],
+            )
+        )
+    from sweepmap.navigation.aiding.rows import concatenate
+
+    return concatenate(tables)
+
+
+@njit(cache=True)
+def range_model(
+    x: FloatArray, par: FloatArray, z: float, lever_b: FloatArray
+) -> tuple[float, FloatArray]:
+    """Innovation and (16,) Jacobian of a slant range (numba)."""
+    r = quat_to_matrix(x[6:10])
+    a = r @ (par[0:3] - lever_b)
+    d = r @ par[3:6]
+    num = x[2] + a[2] - x[16]
+    den = d[2]
+    pred = -num / den
+    h = np.zeros(16)
+    h[2] = -1.0 / den
+    h[15] = 1.0 / den
+    h[6] = -a[1] / den + num / den**2 * d[1]
+    h[7] = a[0] / den - num / den**2 * d[0]
+    return z - pred, h
+
+
+@njit(cache=True)
+def range_looks_down(x: FloatArray, par: FloatArray) -> bool:
+    """Control: the sensor's direction is within 60 deg of straight down (numba)."""
+    r = quat_to_matrix(x[6:10])
+    d = r @ par[3:6]
+    return bool(d[2] < -0.5)

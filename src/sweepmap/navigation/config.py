@@ -1,0 +1,154 @@
+"""Configuration of the navigation stage: one frozen dataclass with documented defaults.
+
+Every number has a physical meaning and a unit; the defaults are for an ADIS16405-class MEMS
+IMU on a hand-held search head swept at 0.3-1 m/s (thesis section 5.1.1, 5.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+#: Aiding sources, in the order of their integer ids inside the compiled filter.
+SOURCES: Final = (
+    "marker_position",
+    "marker_speed",
+    "turn_zupt",
+    "range",
+    "magnetometer",
+    "static_velocity",
+    "static_rate",
+    "marker_height",
+)
+(
+    MARKER_POSITION,
+    MARKER_SPEED,
+    TURN_ZUPT,
+    RANGE,
+    MAGNETOMETER,
+    STATIC_VELOCITY,
+    STATIC_RATE,
+    MARKER_HEIGHT,
+) = range(len(SOURCES))
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Settings of :func:`sweepmap.navigation.navigate`.
+
+    Noise (used only when the calibration has no noise characterisation)
+    --------------------------------------------------------------------
+    acc_noise_density : float, m/s^2/sqrt(Hz) -- velocity random walk (ADIS16405: 0.5 mg).
+    gyro_noise_density : float, rad/s/sqrt(Hz) -- angle random walk (0.05 deg/s/sqrt(Hz)).
+    acc_bias_instability : float, m/s^2 -- in-run bias sigma (0.25 mg).
+    gyro_bias_instability : float, rad/s -- (0.03 deg/s, an upper bound as calibrate gives).
+    bias_correlation_s : float, s -- turns the bias instability B into a random-walk density
+        ``2 B^2 / tau`` (the first-order Gauss-Markov's; the decay itself is not modelled, so
+        a constant turn-on residual is held).
+    noise_margin : float -- multiplies the white-noise densities (quantisation, residual
+        scale and misalignment errors, g-sensitivity).
+
+    Initial uncertainty
+    -------------------
+    initial_position_n : (3,) tuple or None, m -- coil centre at the start; None = (0, 0, the
+        first range-sensor height or 0.1 m).
+    initial_position_sd : (3,) tuple, m -- 1-sigma of it (the marker fixes fix the origin).
+    acc_bias_sd, gyro_bias_sd : float, m/s^2, rad/s -- 1-sigma residual bias after calibration
+        (the turn-on repeatability: ADIS16405 ~5 mg, 0.3 deg/s); doubled without calibration.
+    yaw_sd : float, rad -- initial heading sigma when the compass is used (else pi).
+
+    Mechanisation
+    -------------
+    earth_rate : bool -- include the Earth rate and Coriolis (below MEMS noise, see
+        docs/navigation.md; on because it costs nothing and matches the simulator).
+
+    Aiding (each can be switched off)
+    ---------------------------------
+    use_markers, use_marker_speed, use_marker_height, use_turn_zupt, use_range,
+    use_magnetometer, use_static.
+    marker_height_sd : float, m -- sigma of the coil height a marker fix carries (the fitted
+        height above the disc tops; MarkerFixes has no sd for it).
+    gate_sigma : float -- default innovation gate [sigma] of every source (PX4: 5).
+    gates : tuple of (source, gate_sigma) -- per-source overrides.
+    reset_timeout_s : tuple of (source, s) -- a source rejected for longer than this since it
+        was last fused resets its states (logged); absent = never.
+    static_window_s : float, s -- window of the static detector.
+    static_threshold : float -- static when every axis' sd over the window is below this
+        multiple of the white-noise sd per sample.
+    static_min_s : float, s -- shortest static period used.
+    static_velocity_sd : float, m/s -- ZUPT sigma per epoch at rest.
+    static_rate_sd : float, rad/s -- zero-angular-rate sigma per epoch (None = the gyro's
+        per-sample noise sd).
+    turn_min_rate : float, rad/s -- a heading-rate reversal counts as a sweep turn only if the
+        rate reaches this on both sides within ``turn_window_s``.
+    turn_window_s : float, s
+    turn_velocity_sd : float, m/s -- sigma of the along-sweep zero velocity at a turn (timing
+        of the detected reversal times the turn's acceleration, plus the epoch rounding).
+    range_noise_sd : float, m -- per-reading noise of the ground-distance sensors.
+    range_spacing_m : float, m -- a sensor is fused again only after the head has moved this far
+        horizontally (successive readings see the same, correlated ground).
+    ground_roughness_sd : float, m -- sigma of the local ground height about upward = 0 (a
+        filter state, the ground offset under the head).
+    ground_correlation_m : float, m -- horizontal travel over which that offset decorrelates.
+    mag_heading_sd : float, rad -- compass heading sigma per fused sample.
+    mag_interval_s : float, s -- compass heading fused at most this often.
+    mag_field_tolerance : float -- reject when |B| deviates from the reference by more than
+        this fraction (steel nearby).
+    mag_dip_tolerance : float, rad -- reject when the dip deviates by more than this.
+    smoother_chunk : int -- epochs per chunk of the fixed-interval smoother (memory ~
+        chunk x 3 x 16 x 16 float64).
+    """
+
+    acc_noise_density: float = 0.0049
+    gyro_noise_density: float = 8.7e-4
+    acc_bias_instability: float = 0.0025
+    gyro_bias_instability: float = 5.0e-4
+    bias_correlation_s: float = 100.0
+    noise_margin: float = 1.6
+    initial_position_n: tuple[float, float, float] | None = None
+    initial_position_sd: tuple[float, float, float] = (1.0, 1.0, 0.05)
+    acc_bias_sd: float = 0.06
+    gyro_bias_sd: float = 0.01
+    yaw_sd: float = 0.035
+    earth_rate: bool = True
+    use_markers: bool = True
+    use_marker_speed: bool = True
+    use_marker_height: bool = True
+    marker_height_sd: float = 0.01
+    use_turn_zupt: bool = True
+    use_range: bool = True
+    use_magnetometer: bool = True
+    use_static: bool = True
+    gate_sigma: float = 5.0
+    gates: tuple[tuple[str, float], ...] = ()
+    reset_timeout_s: tuple[tuple[str, float], ...] = (
+        ("marker_position", 15.0),
+        ("range", 3.0),
+        ("magnetometer", 20.0),
+        ("turn_zupt", 15.0),
+    )
+    static_window_s: float = 0.5
+    static_threshold: float = 2.0
+    static_min_s: float = 1.0
+    static_velocity_sd: float = 0.003
+    static_rate_sd: float | None = None
+    turn_min_rate: float = 0.15
+    turn_window_s: float = 0.4
+    turn_velocity_sd: float = 0.015
+    range_noise_sd: float = 0.002
+    range_spacing_m: float = 0.1
+    ground_roughness_sd: float = 0.008
+    ground_correlation_m: float = 0.3
+    mag_heading_sd: float = 0.02
+    mag_interval_s: float = 0.5
+    mag_field_tolerance: float = 0.02
+    mag_dip_tolerance: float = 0.02
+    smoother_chunk: int = 512
+
+    def gate_of(self, source: str) -> float:
+        """The innovation gate [sigma] of ``source``."""
+        return dict(self.gates).get(source, self.gate_sigma)
+
+    def timeout_of(self, source: str) -> float:
+        """The reset timeout [s] of ``source`` (inf = never reset)."""
+        return dict(self.reset_timeout_s).get(source, float("inf"))
