@@ -8,8 +8,9 @@ lands.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
+import resource
 import time
-import tracemalloc
 from functools import lru_cache
 from typing import Any
 
@@ -187,40 +188,67 @@ def _tile(session: Session, fixes: MarkerFixes, times: int) -> tuple[Session, Ma
             np.tile(r.ranges, (times, 1)),
         )
     f_off = np.repeat(np.arange(times) * span, len(fixes))
-    fx = MarkerFixes(
-        *(
-            (np.tile(getattr(fixes, f.name), times) + f_off)
-            if f.name == "time"
-            else np.tile(
-                getattr(fixes, f.name), (times, 1) if getattr(fixes, f.name).ndim == 2 else times
-            )
-            for f in dataclasses.fields(MarkerFixes)
-        )
-    )
+
+    def tiled(name: str) -> Any:
+        v = getattr(fixes, name)
+        if v is None:
+            return None
+        if name == "time":
+            return np.tile(v, times) + f_off
+        return np.tile(v, (times, 1) if v.ndim == 2 else times)
+
+    fx = MarkerFixes(**{f.name: tiled(f.name) for f in dataclasses.fields(MarkerFixes)})
     return dataclasses.replace(session, imu=new_imu, range=rng_data, truth=None), fx
 
 
-def speed(calibration: Calibration, repeats: int = 3) -> dict[str, Any]:
-    """Filter + smoother cost per IMU sample for 1, 10 and 60 min, median of repeats, and the
-    peak traced memory (tracemalloc) of one run."""
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process so far [MB] (Linux: ru_maxrss in kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _cost_worker(minutes: int, repeats: int, conn: Any) -> None:
+    """Child process of :func:`bench_cost`: warm up, then time ``repeats`` runs of one duration
+    (a fresh process, so its peak RSS is this duration's)."""
+    cal = device_calibration()
     base = survey("pinpoint", 1)
     fx = fixes_from_truth(base, np.random.default_rng(1))
-    navigate(base, fx, calibration=calibration)  # compile / warm up
+    navigate(base, fx, calibration=cal)  # compile (or load numba's cache) and warm up
+    s, f = _tile(base, fx, minutes)
+    n = len(s.imu.time)
+    rss_before = _peak_rss_mb()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        navigate(s, f, calibration=cal)
+        times.append(time.perf_counter() - t0)
+    conn.send((n, times, rss_before, _peak_rss_mb()))
+    conn.close()
+
+
+def bench_cost(durations_min: tuple[int, ...] = (1, 10, 60), repeats: int = 3) -> dict[str, Any]:
+    """Filter + smoother cost of ``navigate`` per IMU sample (everything: preparation, filter,
+    smoother, outputs) for pinpoint logs of ``durations_min`` minutes (the 60 s session
+    tiled), after a warm-up; median, min and max of ``repeats`` runs [us], and the peak RSS of
+    the process [MB] (each duration in its own process; ``peak_rss_input_mb`` is the peak
+    before the timed runs, i.e. the simulated inputs and the warm-up). Run with
+    ``NUMBA_NUM_THREADS=1`` for the single-thread figure."""
+    ctx = mp.get_context("spawn")
     out: dict[str, Any] = {}
-    for minutes in (1, 10, 60):
-        s, f = _tile(base, fx, minutes)
-        n = len(s.imu.time)
-        times = []
-        for _ in range(repeats if minutes < 60 else 1):
-            t0 = time.perf_counter()
-            navigate(s, f, calibration=calibration)
-            times.append(time.perf_counter() - t0)
-        tracemalloc.start()
-        navigate(s, f, calibration=calibration)
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-        out[f"us_per_sample_{minutes}min"] = float(np.median(times)) / n * 1e6
-        out[f"peak_memory_mb_{minutes}min"] = peak / 1e6
+    for minutes in durations_min:
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_cost_worker, args=(minutes, repeats, child))
+        proc.start()
+        n, times, rss0, rss1 = parent.recv()
+        proc.join()
+        us = np.asarray(times) / n * 1e6
+        out[f"{minutes}min"] = {
+            "samples": n,
+            "us_per_sample_median": float(np.median(us)),
+            "us_per_sample_min": float(np.min(us)),
+            "us_per_sample_max": float(np.max(us)),
+            "peak_rss_mb": rss1,
+            "peak_rss_input_mb": rss0,
+        }
     return out
 
 
@@ -241,7 +269,7 @@ def faults(calibration: Calibration, seed: int = 1) -> dict[str, Any]:
     rejected = bool(len(rows) and np.all(tel.status[rows] == 0))
     # gap: drop the fixes in 25-35 s
     keep = (fx.time < 25.0) | (fx.time > 35.0)
-    gap = MarkerFixes(*(getattr(fx, f.name)[keep] for f in dataclasses.fields(MarkerFixes)))
+    gap = fx.select(keep)
     res_gap = navigate(s, gap, calibration=calibration)
     tr = s.truth.trajectory
     out: dict[str, Any] = {
@@ -269,7 +297,7 @@ def benchmark_navigation(seeds: int = 20, speed_repeats: int = 3) -> dict[str, A
         "pinpoint": accuracy("pinpoint", range(1, seeds + 1), cal),
         "area_scan": accuracy("area-scan", range(1, seeds + 1), cal),
         "free_inertial": free_inertial(range(1, seeds + 1), cal),
-        "speed": speed(cal, speed_repeats),
+        "cost": bench_cost(repeats=speed_repeats),
         "faults": faults(cal),
     }
 

@@ -14,7 +14,6 @@ import pytest
 
 from sweepmap.conventions import TRAJECTORY_OUTPUT_COLUMNS
 from sweepmap.navigation import NavigationConfig, navigate, write_nav_status, write_trajectory
-from sweepmap.types import MarkerFixes
 
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "navigation_bench.py"
 _spec = importlib.util.spec_from_file_location("navigation_bench", _BENCH)
@@ -112,7 +111,7 @@ def test_marker_gap_degrades_gracefully(calibration):
     s = nb.survey("pinpoint", 5, duration_s=40.0)
     fx = nb.fixes_from_truth(s, np.random.default_rng(5))
     keep = (fx.time < 18.0) | (fx.time > 28.0)
-    gap = MarkerFixes(*(getattr(fx, f.name)[keep] for f in dataclasses.fields(MarkerFixes)))
+    gap = fx.select(keep)
     r = navigate(s, gap, calibration=calibration)
     tr = s.truth.trajectory
     m = (tr.time > 18.0) & (tr.time < 28.0)

@@ -206,9 +206,19 @@ def test_soil_adds_a_height_dependent_signal_at_the_soils_phase(pinpoint_session
     # noise differs between the runs only through the same seed: it cancels exactly
     phase = np.angle(soil[big] / chi)
     assert np.median(np.abs(np.angle(np.exp(1j * (phase - np.median(phase)))))) < 0.05
+    # at one place (0.2 m along-track bins: the ground's susceptibility and surface height
+    # vary over the 1.4 m swept), the soil signal falls as the head rises
     traj = pinpoint_session.truth.trajectory
-    h = np.interp(pinpoint_session.detector.time, traj.time, traj.position_n[:, 2])
-    assert np.corrcoef(np.abs(soil), h)[0, 1] < -0.5
+    t = pinpoint_session.detector.time
+    h = np.interp(t, traj.time, traj.position_n[:, 2])
+    east = np.interp(t, traj.time, traj.position_n[:, 0])
+    moving = t > t[0] + 6.0
+    r = []
+    for lo in np.arange(-0.7, 0.7, 0.2):
+        sel = moving & (east >= lo) & (east < lo + 0.2)
+        if sel.sum() > 50:
+            r.append(np.corrcoef(np.abs(soil[sel]), h[sel])[0, 1])
+    assert len(r) >= 5 and np.median(r) < -0.8
 
 
 def test_range_sensors_see_the_height_with_dropouts(pinpoint_session):

@@ -11,14 +11,18 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sweepmap import __version__
 from sweepmap.calibration.file import CalibrationFileError, read_calibration, write_calibration
 from sweepmap.calibration.model import Calibration, apply_calibration
 from sweepmap.io.session import SessionError, read_session
-from sweepmap.types import Finding, MarkerFixes, NavigationResult, Session
+from sweepmap.types import Finding, NavigationResult, Session
+
+if TYPE_CHECKING:
+    from sweepmap.markers import MarkerDetection, TemplateBank
 
 Progress = Callable[[str, float], None]
 
@@ -57,12 +61,10 @@ def _stage_session(session_path: Path, out: Path, result: RunResult) -> Session:
 
 def _stage_calibration(
     session: Session, calibration_path: Path | None, out: Path, result: RunResult
-) -> tuple[Session, Calibration | None]:
-    """Apply the calibration (``--calibration`` or session.toml ``[calibration] file``).
-
-    Returns the session with calibrated IMU samples and the calibration (None when none was
-    given or it failed).
-    """
+) -> Calibration | None:
+    """Check the calibration (``--calibration`` or session.toml ``[calibration] file``)
+    against the session and return it (None when none was given or it failed); the stages
+    downstream apply it."""
     path = calibration_path
     if path is None and session.config.calibration_file and session.path is not None:
         path = session.path / session.config.calibration_file
@@ -75,130 +77,165 @@ def _stage_calibration(
             )
         else:
             result.stages["calibration"] = "skipped: no calibration given, SI samples used as read"
-        return session, None
+        return None
     try:
         cal: Calibration = read_calibration(path)
     except CalibrationFileError as exc:
         result.stages["calibration"] = f"failed: {exc}"
-        return session, None
+        return None
     if cal.raw_units != units:
         result.stages["calibration"] = (
             f"failed: {path} calibrates raw {cal.raw_units} samples but the session's IMU "
             f"is in {units}"
         )
-        return session, None
+        return None
     try:
-        imu = apply_calibration(session.imu, cal)
+        apply_calibration(session.imu, cal)
     except ValueError as exc:
         result.stages["calibration"] = f"failed: {path}: {exc}"
-        return session, None
+        return None
     write_calibration(cal, out / "calibration.toml")
     result.outputs.append("calibration.toml")
     triads = [n for n in ("accelerometer", "gyroscope", "magnetometer") if getattr(cal, n)]
     result.stages["calibration"] = f"done: {path} ({', '.join(triads)})"
-    return replace(session, imu=imu), cal
+    return cal
 
 
 #: Detection plots written per run (the first accepted passes and the first rejections).
 MAX_DETECTION_PLOTS = 8
 
 
-def _stage_markers(
-    session: Session, out: Path, result: RunResult, progress: Progress
-) -> MarkerFixes | None:
-    """Detect, identify and localise the marker passes; write marker_fixes.csv and plots."""
-    from sweepmap.markers import (
-        LearnedTemplates,
-        PhysicsTemplates,
-        detect_markers,
-        plot_detection,
-        write_marker_fixes,
-    )
+def marker_templates(session: Session) -> tuple[TemplateBank, str]:
+    """The template bank for a session's markers and what it was built from.
 
-    if session.detector is None:
-        result.stages["markers"] = "skipped: the session has no detector stream"
-        return None
-    if not session.markers:
-        result.stages["markers"] = "skipped: the session has no markers.toml"
-        return None
+    Measured imprints (the thesis' way) when every marker code has a reference pass: they
+    absorb a head that differs from the nominal model; else the physics model of the nominal
+    head of session.toml.
+    """
+    from sweepmap.markers import LearnedTemplates, PhysicsTemplates
+
     codes = {m.code for m in session.markers}
     learned_codes = {
         m.code for ref in session.references.values() for m in ref.markers if ref.detector
     }
-    try:
-        # measured imprints (the thesis' way) when every marker code has a reference pass:
-        # they absorb a head that differs from the nominal model
-        if codes <= learned_codes:
-            bank = (
-                LearnedTemplates()
-                .fit(session.references, session.markers, session.config.head)
-                .bank_
-            )
-            source = "templates learned from the reference passes"
-        else:
-            bank = PhysicsTemplates().fit(session.config.head, session.markers).bank_
-            source = "physics templates of the nominal head"
-        det = detect_markers(
-            session, templates=bank, progress=lambda step, f: progress(f"markers: {step}", f)
-        )
-    except ValueError as exc:
-        result.stages["markers"] = f"failed: {exc}"
-        return None
-    write_marker_fixes(det.fixes, out / "marker_fixes.csv")
-    result.outputs.append("marker_fixes.csv")
-    plots = out / "markers"
-    plots.mkdir(exist_ok=True)
-    import matplotlib.pyplot as plt
-
-    accepted = [d for d in det.detections if d.accepted][: MAX_DETECTION_PLOTS // 2]
-    rejected = list(det.rejected)[: MAX_DETECTION_PLOTS - len(accepted)]
-    for k, d in enumerate(sorted(accepted + rejected, key=lambda d: float(d.params[0]))):
-        name = f"markers/detection_{k:02d}_{d.marker_id}.png"
-        plt.close(plot_detection(session, det, d, out / name))
-        result.outputs.append(name)
-    result.stages["markers"] = (
-        f"done: {len(det.fixes)} fixes from {det.n_candidates} candidates "
-        f"({len(det.rejected)} rejected; {source}; noise {det.noise_v * 1e3:.1f} mV, "
-        f"floor {det.amplitude_floor_v:.3f} V)"
-    )
-    return det.fixes
+    if codes <= learned_codes:
+        learned = LearnedTemplates().fit(session.references, session.markers, session.config.head)
+        return learned.bank_, "templates learned from the reference passes"
+    physics = PhysicsTemplates().fit(session.config.head, session.markers)
+    return physics.bank_, "physics templates of the nominal head"
 
 
-def _stage_navigation(
+def markers_and_navigation(
     session: Session,
     calibration: Calibration | None,
-    fixes: MarkerFixes | None,
+    *,
+    templates: TemplateBank | None = None,
+    progress: Progress | None = None,
+) -> tuple[MarkerDetection | None, NavigationResult | None, NavigationResult]:
+    """Markers and navigation in two passes: (detection, unaided prior, aided navigation).
+
+    The markers' fit takes the head's attitude, height and the shape of its motion over each
+    imprint from an unaided navigation pass (good over the fraction of a second an imprint
+    lasts, though it drifts over the session); the fixes then aid the final navigation.
+    ``session`` holds the IMU samples as read; ``calibration`` is applied by the navigation.
+    Without a detector or markers, the navigation runs unaided (detection and prior None).
+    """
+    from sweepmap.markers import detect_markers
+    from sweepmap.navigation import navigate
+
+    say = progress or (lambda step, fraction: None)
+    if session.detector is None or not session.markers:
+        return None, None, navigate(session, None, calibration=calibration, progress=say)
+    if templates is None:
+        templates, _ = marker_templates(session)
+    prior = navigate(
+        session, None, calibration=calibration, progress=lambda s, f: say(f"prior: {s}", f / 3)
+    )
+    det = detect_markers(
+        session,
+        templates=templates,
+        motion=prior.best,
+        progress=lambda s, f: say(f"markers: {s}", (1 + f) / 3),
+    )
+    nav = navigate(
+        session,
+        det.fixes,
+        calibration=calibration,
+        progress=lambda s, f: say(f"navigation: {s}", (2 + f) / 3),
+    )
+    return det, prior, nav
+
+
+def _stage_markers_navigation(
+    session: Session,
+    calibration: Calibration | None,
     out: Path,
     result: RunResult,
     progress: Progress,
 ) -> NavigationResult | None:
-    """Filter and smooth the coil-centre trajectory; write trajectory.csv and nav_status.csv.
+    """The markers and navigation stages: marker_fixes.csv, detection plots, trajectory.csv,
+    nav_status.csv (see :func:`markers_and_navigation`)."""
+    from sweepmap.markers import plot_detection, write_marker_fixes
+    from sweepmap.navigation import write_nav_status, write_trajectory
 
-    ``session`` holds the IMU samples as read: the navigation applies ``calibration`` itself
-    (and takes its process noise from the calibration's noise figures).
-    """
-    from sweepmap.navigation import navigate, write_nav_status, write_trajectory
-
+    source = ""
+    templates = None
+    if session.detector is None:
+        result.stages["markers"] = "skipped: the session has no detector stream"
+    elif not session.markers:
+        result.stages["markers"] = "skipped: the session has no markers.toml"
+    else:
+        try:
+            templates, source = marker_templates(session)
+        except ValueError as exc:
+            result.stages["markers"] = f"failed: {exc}"
     try:
-        nav = navigate(
-            session,
-            fixes,
-            calibration=calibration,
-            progress=lambda step, f: progress(f"navigation: {step}", f),
-        )
+        if templates is None and session.markers and session.detector is not None:
+            # no usable templates: navigate unaided rather than not at all
+            det, nav = None, _unaided(session, calibration, progress)
+        else:
+            det, _, nav = markers_and_navigation(
+                session, calibration, templates=templates, progress=progress
+            )
     except ValueError as exc:
         result.stages["navigation"] = f"failed: {exc}"
         return None
+    if det is not None:
+        write_marker_fixes(det.fixes, out / "marker_fixes.csv")
+        result.outputs.append("marker_fixes.csv")
+        (out / "markers").mkdir(exist_ok=True)
+        import matplotlib.pyplot as plt
+
+        accepted = [d for d in det.detections if d.accepted][: MAX_DETECTION_PLOTS // 2]
+        rejected = list(det.rejected)[: MAX_DETECTION_PLOTS - len(accepted)]
+        for k, d in enumerate(sorted(accepted + rejected, key=lambda d: float(d.params[0]))):
+            name = f"markers/detection_{k:02d}_{d.marker_id}.png"
+            plt.close(plot_detection(session, det, d, out / name))
+            result.outputs.append(name)
+        result.stages["markers"] = (
+            f"done: {len(det.fixes)} fixes from {det.n_candidates} candidates "
+            f"({len(det.rejected)} rejected; {source}; noise {det.noise_v * 1e3:.1f} mV, "
+            f"floor {det.amplitude_floor_v:.3f} V)"
+        )
     write_trajectory(nav, out / "trajectory.csv")
     write_nav_status(nav, out / "nav_status.csv")
     result.outputs += ["trajectory.csv", "nav_status.csv", "nav_resets.csv"]
     fused = ", ".join(f"{s.source} {s.n_fused}/{s.n_fused + s.n_rejected}" for s in nav.sources)
     kind = "smoothed" if nav.smoothed is not None else "filtered"
+    aided = "aided by the marker fixes" if det is not None else "without markers"
     result.stages["navigation"] = (
-        f"done: {kind}, {len(nav.filtered.time)} epochs; fused/considered per source: {fused}; "
-        f"{len(nav.resets)} resets"
+        f"done: {kind}, {aided}, {len(nav.filtered.time)} epochs; fused/considered per "
+        f"source: {fused}; {len(nav.resets)} resets"
     )
     return nav
+
+
+def _unaided(
+    session: Session, calibration: Calibration | None, progress: Progress
+) -> NavigationResult:
+    from sweepmap.navigation import navigate
+
+    return navigate(session, None, calibration=calibration, progress=progress)
 
 
 def _accuracy(session: Session, nav: NavigationResult | None) -> dict[str, float]:
@@ -250,17 +287,15 @@ def process(
         _write_manifest(result, t0)
         raise
     say("calibration", 1 / len(STAGES))
-    calibrated, cal = _stage_calibration(session, calibration, out_dir, result)
+    cal = _stage_calibration(session, calibration, out_dir, result)
     if result.failed:
         for name in STAGES[2:]:
             result.stages[name] = "not run: an upstream stage failed"
         say("done", 1.0)
         _write_manifest(result, t0)
         return result
-    stage_say = _stage_progress(say, 2)
-    fixes = _stage_markers(calibrated, out_dir, result, stage_say)
-    say("navigation", 3 / len(STAGES))
-    nav = _stage_navigation(session, cal, fixes, out_dir, result, _stage_progress(say, 3))
+    # the navigation applies the calibration itself (and takes its noise figures)
+    nav = _stage_markers_navigation(session, cal, out_dir, result, _stage_progress(say, 2, 2))
     result.accuracy = _accuracy(session, nav)
     for k, name in enumerate(STAGES[4:], start=4):
         say(name, k / len(STAGES))
@@ -270,10 +305,10 @@ def process(
     return result
 
 
-def _stage_progress(say: Progress, k: int) -> Progress:
-    """The progress of stage ``k``, its own fraction mapped into the stage's slice."""
+def _stage_progress(say: Progress, k: int, width: int = 1) -> Progress:
+    """The progress of stages ``k .. k + width - 1``, their fraction mapped into their slice."""
     n = len(STAGES)
-    return lambda step, f: say(step, (k + min(max(f, 0.0), 1.0)) / n)
+    return lambda step, f: say(step, (k + width * min(max(f, 0.0), 1.0)) / n)
 
 
 def _write_manifest(result: RunResult, t0: float) -> None:

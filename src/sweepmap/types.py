@@ -303,6 +303,11 @@ class MarkerFixes:
         1-sigma uncertainties.
     score : (N,) float
         Match score of the identification, 0-1.
+    correlation : (N,) float or None
+        Correlation coefficient of the along and across errors (None: uncorrelated). A yawed
+        double-D head locates a marker precisely along its own sweep direction, not along
+        the marker axis, so the two errors of a fix are correlated; the 2 x 2 covariance in
+        (along, across) is ``[[sa^2, c sa sc], [c sa sc, sc^2]]``.
     """
 
     time: FloatArray
@@ -317,9 +322,18 @@ class MarkerFixes:
     sd_across: FloatArray
     sd_speed: FloatArray
     score: FloatArray
+    correlation: FloatArray | None = None
 
     def __len__(self) -> int:
         return len(self.time)
+
+    def select(self, rows: NDArray[np.bool_] | NDArray[np.intp]) -> MarkerFixes:
+        """The fixes of ``rows`` (a boolean mask or indices)."""
+        fields = {
+            name: (value[rows] if value is not None else None)
+            for name, value in self.__dict__.items()
+        }
+        return MarkerFixes(**fields)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

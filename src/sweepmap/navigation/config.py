@@ -69,7 +69,10 @@ class NavigationConfig:
     marker_height_sd : float, m -- sigma of the coil height a marker fix carries (the fitted
         height above the disc tops; MarkerFixes has no sd for it).
     gate_sigma : float -- default innovation gate [sigma] of every source (PX4: 5).
-    gates : tuple of (source, gate_sigma) -- per-source overrides.
+    gates : tuple of (source, gate_sigma) -- per-source overrides. Range: 3 sigma (13 mm),
+        because vegetation returns are one-sided and 1.2-4 cm short: with 5 sigma they passed
+        and the range NIS was 1.46 (20 pinpoint seeds), with 3 sigma it is 0.89 and the
+        pinpoint RMSE falls 10.7 -> 10.1 mm.
     reset_timeout_s : tuple of (source, s) -- a source rejected for longer than this since it
         was last fused resets its states (logged); absent = never.
     static_window_s : float, s -- window of the static detector.
@@ -120,7 +123,7 @@ class NavigationConfig:
     use_magnetometer: bool = True
     use_static: bool = True
     gate_sigma: float = 5.0
-    gates: tuple[tuple[str, float], ...] = ()
+    gates: tuple[tuple[str, float], ...] = (("range", 3.0),)
     reset_timeout_s: tuple[tuple[str, float], ...] = (
         ("marker_position", 15.0),
         ("range", 3.0),
@@ -134,7 +137,9 @@ class NavigationConfig:
     static_rate_sd: float | None = None
     turn_min_rate: float = 0.15
     turn_window_s: float = 0.4
-    turn_velocity_sd: float = 0.015
+    turn_tilt_window_s: float = 3.0
+    turn_timing_sd_s: float = 0.003
+    turn_velocity_sd: float = 0.005
     range_noise_sd: float = 0.002
     range_spacing_m: float = 0.1
     ground_roughness_sd: float = 0.008

@@ -53,45 +53,51 @@ from sweepmap.navigation.aiding.rows import (
 from sweepmap.navigation.aiding.static import rate_model
 from sweepmap.navigation.aiding.turns import turn_model
 from sweepmap.navigation.aiding.velocity import velocity_model
-from sweepmap.navigation.strapdown import (
-    mat_vec,
-    midpoint,
-    midpoint_weights,
-    quat_exp,
-    quat_mul,
-    quat_to_matrix,
-    skew,
-    strapdown_step,
-)
+from sweepmap.navigation.strapdown import midpoint_weights_into, strapdown_step_inplace
 from sweepmap.types import FloatArray
 
 NX = 16
 # row status codes
 NOT_USED, REJECTED, FUSED, RESET = -1, 0, 1, 2
 MAX_RESETS = 10000
+#: LLVM may reassociate and contract (FMA) the smoother's dense 16 x 16 products so that it
+#: vectorises them; no NaN/inf assumptions (the gates and checks stay exact)
+_FAST = {"reassoc", "contract"}
 
 
 @njit(cache=True)
-def _model(
-    kind: int,
-    x: FloatArray,
-    par: FloatArray,
-    z: float,
-    w_b: FloatArray,
-    lever: FloatArray,
-    w_ie: FloatArray,
-) -> tuple[float, FloatArray]:
+def _rotation(q: FloatArray, r: FloatArray) -> None:
+    """``r`` (3, 3) <- rotation matrix of the unit quaternion q (in place)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r[0, 0] = 1 - 2 * (y * y + z * z)
+    r[0, 1] = 2 * (x * y - w * z)
+    r[0, 2] = 2 * (x * z + w * y)
+    r[1, 0] = 2 * (x * y + w * z)
+    r[1, 1] = 1 - 2 * (x * x + z * z)
+    r[1, 2] = 2 * (y * z - w * x)
+    r[2, 0] = 2 * (x * z - w * y)
+    r[2, 1] = 2 * (y * z + w * x)
+    r[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def _model(  # type: ignore[no-untyped-def]
+    kind, x, r, par, z, w_b, lever, w_ie, h
+):
+    """Innovation of a row; its Jacobian into ``h`` (zeroed here)."""
+    for i in range(NX):
+        h[i] = 0.0
     if kind == KIND_POSITION:
-        return position_model(x, par, z, w_b, lever)
+        return position_model(x, r, par, z, w_b, lever, h)
     if kind == KIND_VELOCITY:
-        return velocity_model(x, par, z, w_b, lever)
+        return velocity_model(x, r, par, z, w_b, lever, h)
     if kind == KIND_TURN:
-        return turn_model(x, z, w_b, lever)
+        return turn_model(x, r, par, z, w_b, lever, h)
     if kind == KIND_RATE:
-        return rate_model(x, par, z, w_ie)
+        return rate_model(x, r, par, z, w_ie, h)
     if kind == KIND_RANGE:
-        return range_model(x, par, z, lever)
-    return magnetometer_model(x, par)
+        return range_model(x, r, par, z, lever, h)
+    return magnetometer_model(x, r, par, h)
 
 
 @njit(cache=True)
@@ -109,116 +115,171 @@ def _reset_block(kind: int) -> tuple[int, int]:
 
 
 @njit(cache=True)
-def _fuse(p: FloatArray, dx: FloatArray, h: FloatArray, innov: float, r: float) -> None:
-    """Scalar Kalman update in place: dx += K innov, P -= P h h^T P / S."""
-    ph = np.zeros(NX)
+def _innovation_variance(  # type: ignore[no-untyped-def]
+    p, h, dx, innov, r, ph
+):
+    """``(innov - h dx, h P h + r)``; ``ph`` <- P h (work buffer)."""
+    hd = 0.0
+    for i in range(NX):
+        hd += h[i] * dx[i]
+    s = r
     for i in range(NX):
         acc = 0.0
         for j in range(NX):
             acc += p[i, j] * h[j]
         ph[i] = acc
-    s = r
+        s += h[i] * acc
+    return innov - hd, s
+
+
+@njit(cache=True)
+def _fuse(p, dx, ph, innov, s):  # type: ignore[no-untyped-def]
+    """Scalar Kalman update in place with ``ph = P h``: dx += ph innov / s, P -= ph ph^T / s
+    (the symmetric form; exactly symmetric since ph_i ph_j = ph_j ph_i)."""
+    g = innov / s
     for i in range(NX):
-        s += h[i] * ph[i]
-    k = ph / s
-    dx += k * innov
+        dx[i] += ph[i] * g
     for i in range(NX):
+        ki = ph[i] / s
         for j in range(NX):
-            p[i, j] -= ph[i] * ph[j] / s
+            p[i, j] -= ki * ph[j]
 
 
 @njit(cache=True)
 def _inject(x: FloatArray, dx: FloatArray) -> None:
-    x[0:6] += dx[0:6]
-    q = quat_mul(quat_exp(dx[6:9]), x[6:10])
-    if q[0] < 0:
-        q = -q
-    x[6:10] = q
-    x[10:16] += dx[9:15]
+    """Nominal (+) error, in place: additive, and ``q <- exp(dtheta) q`` for the attitude."""
+    for i in range(6):
+        x[i] += dx[i]
+    a0, a1, a2 = dx[6], dx[7], dx[8]
+    ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if ang < 1e-12:
+        e0, s = 1.0, 0.5
+    else:
+        e0, s = math.cos(0.5 * ang), math.sin(0.5 * ang) / ang
+    e1, e2, e3 = s * a0, s * a1, s * a2
+    ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+    e0, e1, e2, e3 = e0 / ne, e1 / ne, e2 / ne, e3 / ne
+    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
+    n0 = e0 * q0 - e1 * q1 - e2 * q2 - e3 * q3
+    n1 = e0 * q1 + e1 * q0 + e2 * q3 - e3 * q2
+    n2 = e0 * q2 - e1 * q3 + e2 * q0 + e3 * q1
+    n3 = e0 * q3 + e1 * q2 - e2 * q1 + e3 * q0
+    if n0 < 0:
+        n0, n1, n2, n3 = -n0, -n1, -n2, -n3
+    x[6], x[7], x[8], x[9] = n0, n1, n2, n3
+    for i in range(9, 15):
+        x[i + 1] += dx[i]
     x[16] += dx[15]
 
 
 @njit(cache=True)
-def _coil_cov(x: FloatArray, p: FloatArray, lever: FloatArray) -> FloatArray:
-    """(3, 3) covariance of the coil-centre position: J = [I, 0, [R l]x, 0...]."""
-    r = quat_to_matrix(x[6:10])
-    s = skew(mat_vec(r, lever))
-    # J P J^T = Ppp + S Ptp + Ppt S^T + S Ptt S^T
-    sp = np.zeros((3, NX))
+def _coil_var(x, p, lever, r, out, k):  # type: ignore[no-untyped-def]
+    """``out[k, 0:3]`` <- diagonal of the coil-centre position covariance ``J P J^T``,
+    ``J = [I, 0, [R l]x, 0...]`` (``r`` is overwritten with R of x)."""
+    _rotation(x[6:10], r)
+    a0 = r[0, 0] * lever[0] + r[0, 1] * lever[1] + r[0, 2] * lever[2]
+    a1 = r[1, 0] * lever[0] + r[1, 1] * lever[1] + r[1, 2] * lever[2]
+    a2 = r[2, 0] * lever[0] + r[2, 1] * lever[1] + r[2, 2] * lever[2]
+    # rows of [a]x: (0, -a2, a1), (a2, 0, -a0), (-a1, a0, 0)
     for i in range(3):
-        for c in range(NX):
-            sp[i, c] = p[i, c] + s[i, 0] * p[6, c] + s[i, 1] * p[7, c] + s[i, 2] * p[8, c]
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = sp[i, j] + sp[i, 6] * s[j, 0] + sp[i, 7] * s[j, 1] + sp[i, 8] * s[j, 2]
-    return out
+        if i == 0:
+            s0, s1, s2 = 0.0, -a2, a1
+        elif i == 1:
+            s0, s1, s2 = a2, 0.0, -a0
+        else:
+            s0, s1, s2 = -a1, a0, 0.0
+        cross_t = s0 * p[6, i] + s1 * p[7, i] + s2 * p[8, i]
+        quad = (
+            s0 * (s0 * p[6, 6] + s1 * p[6, 7] + s2 * p[6, 8])
+            + s1 * (s0 * p[7, 6] + s1 * p[7, 7] + s2 * p[7, 8])
+            + s2 * (s0 * p[8, 6] + s1 * p[8, 7] + s2 * p[8, 8])
+        )
+        out[k, i] = p[i, i] + 2.0 * cross_t + quad
 
 
 @njit(cache=True)
-def _propagate_cov(
-    p: FloatArray, h: float, fs: FloatArray, r: FloatArray, phi15: float
-) -> tuple[FloatArray, FloatArray]:
-    """``(Phi P Phi^T, Phi P)`` for ``Phi = I + F h`` exploiting F's sparsity (numba).
+def _phi_rows(a, h, fs, r, phi15):  # type: ignore[no-untyped-def]
+    """``a <- Phi a`` in place for ``Phi = I + F h`` (row blocks in dependency order).
 
     F's blocks: d(dp)/d(dv) = I, d(dv)/d(phi) = -[R f]x (``fs``), d(dv)/d(db_a) = -R,
-    d(phi)/d(db_g) = -R; the ground offset decays by ``phi15``. ~1/8 of the dense cost.
-    """
-    a = p.copy()
+    d(phi)/d(db_g) = -R; the ground offset decays by ``phi15``."""
     for j in range(NX):
         for i in range(3):
+            a[i, j] += h * a[3 + i, j]
+        for i in range(3):
             s1 = 0.0
+            for m in range(3):
+                s1 += fs[i, m] * a[6 + m, j] + r[i, m] * a[9 + m, j]
+            a[3 + i, j] -= h * s1
+        for i in range(3):
             s2 = 0.0
             for m in range(3):
-                s1 += fs[i, m] * p[6 + m, j] + r[i, m] * p[9 + m, j]
-                s2 += r[i, m] * p[12 + m, j]
-            a[i, j] += h * p[3 + i, j]
-            a[3 + i, j] -= h * s1
+                s2 += r[i, m] * a[12 + m, j]
             a[6 + i, j] -= h * s2
         a[15, j] *= phi15
-    b = a.copy()
-    for i in range(NX):
-        for jj in range(3):
-            s1 = 0.0
-            s2 = 0.0
-            for m in range(3):
-                s1 += fs[jj, m] * a[i, 6 + m] + r[jj, m] * a[i, 9 + m]
-                s2 += r[jj, m] * a[i, 12 + m]
-            b[i, jj] += h * a[i, 3 + jj]
-            b[i, 3 + jj] -= h * s1
-            b[i, 6 + jj] -= h * s2
-        b[i, 15] *= phi15
-    return b, a
 
 
 @njit(cache=True)
-def _predict(
-    x: FloatArray,
-    p: FloatArray,
-    t: FloatArray,
-    gyro: FloatArray,
-    acc: FloatArray,
-    k: int,
-    g_n: FloatArray,
-    w_ie: FloatArray,
-    qc: FloatArray,
-    corr_len: float,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Propagate nominal and covariance from sample k-1 to k; returns (x, P-, Phi P+)."""
+def _phi_cols(a, h, fs, r, phi15):  # type: ignore[no-untyped-def]
+    """``a <- a Phi^T`` in place (column blocks in dependency order)."""
+    for i in range(NX):
+        for jj in range(3):
+            a[i, jj] += h * a[i, 3 + jj]
+        for jj in range(3):
+            s1 = 0.0
+            for m in range(3):
+                s1 += fs[jj, m] * a[i, 6 + m] + r[jj, m] * a[i, 9 + m]
+            a[i, 3 + jj] -= h * s1
+        for jj in range(3):
+            s2 = 0.0
+            for m in range(3):
+                s2 += r[jj, m] * a[i, 12 + m]
+            a[i, 6 + jj] -= h * s2
+        a[i, 15] *= phi15
+
+
+@njit(cache=True)
+def _symmetrise(p):  # type: ignore[no-untyped-def]
+    for i in range(NX):
+        for j in range(i + 1, NX):
+            v = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = v
+            p[j, i] = v
+
+
+@njit(cache=True)
+def _predict(  # type: ignore[no-untyped-def]
+    x, p, t, gyro, acc, k, g_n, w_ie, qc, corr_len, r, fs, wts, phi_p, keep_phi_p
+):
+    """Propagate the nominal ``x`` and the covariance ``p`` from sample k-1 to k in place.
+
+    ``r``, ``fs`` (3, 3) and ``wts`` (4,) are work buffers; with ``keep_phi_p`` the product
+    Phi P+ (the smoother's gain needs it) is left in ``phi_p``."""
     h = t[k] - t[k - 1]
-    ba = x[10:13]
-    bg = x[13:16]
-    wts = midpoint_weights(t, k - 1)
-    w0 = gyro[k - 1] - bg
-    f0 = acc[k - 1] - ba
-    wm = midpoint(gyro, k - 1, wts) - bg
-    fm = midpoint(acc, k - 1, wts) - ba
-    w1 = gyro[k] - bg
-    f1 = acc[k] - ba
-    r = quat_to_matrix(x[6:10])
+    _rotation(x[6:10], r)
+    # R f at the start of the interval, and its cross-product matrix
+    f0 = acc[k - 1, 0] - x[10]
+    f1 = acc[k - 1, 1] - x[11]
+    f2 = acc[k - 1, 2] - x[12]
+    a0 = r[0, 0] * f0 + r[0, 1] * f1 + r[0, 2] * f2
+    a1 = r[1, 0] * f0 + r[1, 1] * f1 + r[1, 2] * f2
+    a2 = r[2, 0] * f0 + r[2, 1] * f1 + r[2, 2] * f2
+    fs[0, 0], fs[0, 1], fs[0, 2] = 0.0, -a2, a1
+    fs[1, 0], fs[1, 1], fs[1, 2] = a2, 0.0, -a0
+    fs[2, 0], fs[2, 1], fs[2, 2] = -a1, a0, 0.0
     vh = math.hypot(x[3], x[4])
     phi15 = math.exp(-vh * h / corr_len)
-    pn, a = _propagate_cov(p, h, skew(mat_vec(r, f0)), r, phi15)
+    if keep_phi_p:
+        for i in range(NX):
+            for j in range(NX):
+                phi_p[i, j] = p[i, j]
+        _phi_rows(phi_p, h, fs, r, phi15)
+        for i in range(NX):
+            for j in range(NX):
+                p[i, j] = phi_p[i, j]
+    else:
+        _phi_rows(p, h, fs, r, phi15)
+    _phi_cols(p, h, fs, r, phi15)
     # process noise: qc = (acc N^2 (3), gyro N^2 (3), acc bias q (3), gyro bias q (3), sd_g^2)
     for i in range(3):
         for j in range(3):
@@ -227,20 +288,14 @@ def _predict(
             for m in range(3):
                 qv += r[i, m] * qc[m] * r[j, m]
                 qt += r[i, m] * qc[3 + m] * r[j, m]
-            pn[3 + i, 3 + j] += qv * h
-            pn[6 + i, 6 + j] += qt * h
-        pn[9 + i, 9 + i] += qc[6 + i] * h
-        pn[12 + i, 12 + i] += qc[9 + i] * h
-    pn[15, 15] += qc[12] * (1.0 - phi15**2)
-    pn = 0.5 * (pn + pn.T)
-    xn = x.copy()
-    pp, vv, qq = strapdown_step(
-        x[0:3].copy(), x[3:6].copy(), x[6:10].copy(), w0, f0, wm, fm, w1, f1, h, g_n, w_ie
-    )
-    xn[0:3] = pp
-    xn[3:6] = vv
-    xn[6:10] = qq
-    return xn, pn, a
+            p[3 + i, 3 + j] += qv * h
+            p[6 + i, 6 + j] += qt * h
+        p[9 + i, 9 + i] += qc[6 + i] * h
+        p[12 + i, 12 + i] += qc[9 + i] * h
+    p[15, 15] += qc[12] * (1.0 - phi15**2)
+    _symmetrise(p)
+    midpoint_weights_into(t, k - 1, wts)
+    strapdown_step_inplace(x, gyro, acc, k, wts, h, g_n, w_ie)
 
 
 @njit(cache=True)
@@ -293,27 +348,41 @@ def run_filter(  # type: ignore[no-untyped-def]
     checkpoints. ``replay = True``: repeat the decisions recorded in ``status`` and fill the
     chunk buffers (``buf_post[i]`` = P+ at ``k_begin + i``, ``buf_prior[i]`` = P- at
     ``k_begin + i`` (i >= 1), ``buf_phi[i]`` = Phi P+ from ``k_begin + i`` to the next).
+    All work buffers are allocated once per call; the epoch loop allocates nothing.
     Returns the row index after the last row used.
     """
     x = x_start.copy()
     p = p_start.copy()
+    r = np.empty((3, 3))
+    fs = np.empty((3, 3))
+    wts = np.empty(4)
+    w_b = np.empty(3)
+    hrow = np.empty(NX)
+    ph = np.empty(NX)
+    dx = np.empty(NX)
+    dx_before = np.empty(NX)
     n_rows = len(m_epoch)
     ri = row_begin
     dist = 0.0 if replay else dist_last[MAX_SENSORS]
     if replay:
-        buf_post[0] = p
+        buf_post[0, :, :] = p
     for k in range(k_begin + 1, k_end + 1):
-        xn, pn, phi_p = _predict(x, p, t, gyro, acc, k, g_n, w_ie, qc, corr_len)
-        dist += math.hypot(x[3], x[4]) * (t[k] - t[k - 1])
-        x = xn
-        p = pn
+        vh_prev = math.hypot(x[3], x[4])
+        _predict(
+            x, p, t, gyro, acc, k, g_n, w_ie, qc, corr_len, r, fs, wts,
+            buf_phi[k - 1 - k_begin] if replay else p, replay,
+        )  # fmt: skip
+        dist += vh_prev * (t[k] - t[k - 1])
         if replay:
-            buf_prior[k - k_begin] = p
-            buf_phi[k - 1 - k_begin] = phi_p
-        dx = np.zeros(NX)
+            buf_prior[k - k_begin, :, :] = p
+        for i in range(NX):
+            dx[i] = 0.0
         while ri < n_rows and m_epoch[ri] < k:
             ri += 1
-        w_b = gyro[k] - x[13:16]
+        if ri < n_rows and m_epoch[ri] == k:
+            _rotation(x[6:10], r)
+            for i in range(3):
+                w_b[i] = gyro[k, i] - x[13 + i]
         while ri < n_rows and m_epoch[ri] == k:
             g_end = ri
             while g_end < n_rows and m_epoch[g_end] == k and m_group[g_end] == m_group[ri]:
@@ -327,17 +396,16 @@ def run_filter(  # type: ignore[no-untyped-def]
                 if kind == KIND_RANGE:
                     sensor = int(m_par[ri, 6])
                     if dist - dist_last[sensor] < m_par[ri, 7] or not range_looks_down(
-                        x, m_par[ri]
+                        r, m_par[ri]
                     ):
                         decision = NOT_USED
-                elif kind == KIND_MAG and not magnetometer_undisturbed(x, m_par[ri]):
+                elif kind == KIND_MAG and not magnetometer_undisturbed(r, m_par[ri]):
                     decision = NOT_USED
                 if decision == FUSED:
                     worst = 0.0
                     for j in range(ri, g_end):
-                        innov, hrow = _model(m_kind[j], x, m_par[j], m_z[j], w_b, lever, w_ie)
-                        innov -= hrow @ dx
-                        s = hrow @ p @ hrow + m_r[j]
+                        innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                        innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
                         ratio = innov * innov / (gates[src] ** 2 * s)
                         tel[j, 0] = innov
                         tel[j, 1] = s
@@ -350,12 +418,11 @@ def run_filter(  # type: ignore[no-untyped-def]
                 for j in range(ri, g_end):
                     status[j] = decision
             if decision == RESET:
-                dx_before = dx.copy()
+                dx_before[:] = dx
                 a, b = _reset_block(kind)
                 for j in range(ri, g_end):
-                    innov, hrow = _model(m_kind[j], x, m_par[j], m_z[j], w_b, lever, w_ie)
-                    innov -= hrow @ dx
-                    s = hrow @ p @ hrow + m_r[j]
+                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                    innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
                     hn = 0.0
                     for i in range(a, b):
                         hn += hrow[i] ** 2
@@ -364,45 +431,77 @@ def run_filter(  # type: ignore[no-untyped-def]
                         p[i, :] = 0.0
                         p[:, i] = 0.0
                         p[i, i] = max(var, 1e-12)
+            if decision == RESET or decision == FUSED:
                 for j in range(ri, g_end):
-                    innov, hrow = _model(m_kind[j], x, m_par[j], m_z[j], w_b, lever, w_ie)
-                    _fuse(p, dx, hrow, innov - hrow @ dx, m_r[j])
-                if not replay and n_resets[0] < len(resets_epoch):
-                    resets_epoch[n_resets[0]] = k
-                    resets_source[n_resets[0]] = src
-                    resets_dx[n_resets[0]] = dx - dx_before
-                    n_resets[0] += 1
-            elif decision == FUSED:
-                for j in range(ri, g_end):
-                    innov, hrow = _model(m_kind[j], x, m_par[j], m_z[j], w_b, lever, w_ie)
-                    _fuse(p, dx, hrow, innov - hrow @ dx, m_r[j])
-            if decision == FUSED or decision == RESET:
+                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                    innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
+                    _fuse(p, dx, ph, innov, s)
                 last_fused[src] = t[k]
                 if kind == KIND_RANGE:
                     dist_last[int(m_par[ri, 6])] = dist
+            if decision == RESET and not replay and n_resets[0] < len(resets_epoch):
+                resets_epoch[n_resets[0]] = k
+                resets_source[n_resets[0]] = src
+                for i in range(NX):
+                    resets_dx[n_resets[0], i] = dx[i] - dx_before[i]
+                n_resets[0] += 1
             ri = g_end
         _inject(x, dx)
-        p = 0.5 * (p + p.T)
+        _symmetrise(p)
         if replay:
-            buf_post[k - k_begin] = p
+            buf_post[k - k_begin, :, :] = p
         else:
-            nom_out[k] = x
-            dx_out[k] = dx
+            for i in range(17):
+                nom_out[k, i] = x[i]
             for i in range(NX):
+                dx_out[k, i] = dx[i]
                 pdiag_out[k, i] = p[i, i]
-            c = _coil_cov(x, p, lever)
-            coil_out[k, 0] = c[0, 0]
-            coil_out[k, 1] = c[1, 1]
-            coil_out[k, 2] = c[2, 2]
+            _coil_var(x, p, lever, r, coil_out, k)
             if k % ckpt_every == 0:
-                ckpt_x[k // ckpt_every] = x
-                ckpt_p[k // ckpt_every] = p
+                ckpt_x[k // ckpt_every, :] = x
+                ckpt_p[k // ckpt_every, :, :] = p
     if not replay:
         dist_last[MAX_SENSORS] = dist
     return ri
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
+def _inverse_spd(pm, lo, li, scale, out):  # type: ignore[no-untyped-def]
+    """``out <- inv(P-)`` of a symmetric positive-definite 16 x 16 matrix: Cholesky of the
+    diagonally scaled ``D P- D`` (D = diag(P-)^-1/2: unit diagonal, so the states' very
+    different units do not enter the conditioning), the inverse factor ``li = L^-1``, then
+    ``inv = D li^T li D`` (one BLAS product into ``out``). ``lo``, ``li`` are work buffers."""
+    for i in range(NX):
+        scale[i] = 1.0 / math.sqrt(max(pm[i, i], 1e-300))
+    for j in range(NX):
+        d = pm[j, j] * scale[j] * scale[j]
+        for m in range(j):
+            d -= lo[j, m] * lo[j, m]
+        d = math.sqrt(max(d, 1e-15))
+        lo[j, j] = d
+        for i in range(j + 1, NX):
+            acc = pm[i, j] * scale[i] * scale[j]
+            for m in range(j):
+                acc -= lo[i, m] * lo[j, m]
+            lo[i, j] = acc / d
+    # li = L^-1 (lower), column by column
+    for i in range(NX):
+        for j in range(NX):
+            li[i, j] = 0.0
+    for j in range(NX):
+        li[j, j] = 1.0 / lo[j, j]
+        for i in range(j + 1, NX):
+            acc = 0.0
+            for m in range(j, i):
+                acc -= lo[i, m] * li[m, j]
+            li[i, j] = acc / lo[i, i]
+    np.dot(li.T, li, out)
+    for i in range(NX):
+        for j in range(NX):
+            out[i, j] *= scale[i] * scale[j]
+
+
+@njit(cache=True, fastmath=_FAST)
 def smooth_chunk(  # type: ignore[no-untyped-def]
     k_begin,
     k_end,
@@ -410,39 +509,124 @@ def smooth_chunk(  # type: ignore[no-untyped-def]
     buf_prior,
     buf_phi,
     dx_out,
-    e_next,
-    ps_next,
+    e,
+    ps,
     nom,
     lever,
-    e_out,
     sdiag_out,
     scoil_out,
 ):
-    """Backward RTS sweep over epochs k_end-1 .. k_begin of one replayed chunk.
+    """Backward RTS sweep over epochs k_end-1 .. k_begin of one replayed chunk, in place.
 
-    ``e_next``, ``ps_next``: smoothed error and covariance at ``k_end`` (in); on return they
-    hold those at ``k_begin``.
+    ``e``, ``ps``: smoothed error and covariance at ``k_end`` (in); on return they hold those
+    at ``k_begin``. ``nom[k]`` is overwritten with the smoothed nominal state (filtered
+    nominal (+) e_k) and ``sdiag_out[k]``, ``scoil_out[k]`` with its variances. The three
+    dense 16 x 16 products go to BLAS with preallocated outputs (no temporaries).
     """
-    e = e_next.copy()
-    ps = ps_next.copy()
+    c = np.empty((NX, NX))
+    lo = np.empty((NX, NX))
+    li = np.empty((NX, NX))
+    pinv = np.empty((NX, NX))
+    w = np.empty((NX, NX))
+    tmp = np.empty((NX, NX))
+    scale = np.empty(NX)
+    v = np.empty(NX)
+    r = np.empty((3, 3))
     for k in range(k_end - 1, k_begin - 1, -1):
-        i = k - k_begin
-        pp = buf_post[i]
-        pm = buf_prior[i + 1]
-        # C = P+ Phi^T inv(P-)  <=>  P- C^T = Phi P+ (stored by the replay)
-        ct = np.linalg.solve(pm, buf_phi[i])
-        c = ct.T
-        e = c @ (e + dx_out[k + 1])
-        ps = pp + c @ (ps - pm) @ ct
-        ps = 0.5 * (ps + ps.T)
-        e_out[k] = e
+        i0 = k - k_begin
+        pp = buf_post[i0]
+        pm = buf_prior[i0 + 1]
+        _inverse_spd(pm, lo, li, scale, pinv)
+        # C = P+ Phi^T inv(P-) = (Phi P+)^T inv(P-)
+        np.dot(buf_phi[i0].T, pinv, c)
+        # e <- C (e + dx_k+1)
+        for i in range(NX):
+            v[i] = e[i] + dx_out[k + 1, i]
+        for i in range(NX):
+            acc = 0.0
+            for m in range(NX):
+                acc += c[i, m] * v[m]
+            e[i] = acc
+        # ps <- P+ + C (ps - P-) C^T
+        for i in range(NX):
+            for j in range(NX):
+                w[i, j] = ps[i, j] - pm[i, j]
+        np.dot(c, w, tmp)
+        np.dot(tmp, c.T, w)
+        for i in range(NX):
+            for j in range(i, NX):
+                val = pp[i, j] + 0.5 * (w[i, j] + w[j, i])
+                ps[i, j] = val
+                ps[j, i] = val
+        xk = nom[k]
+        _inject(xk, e)
         for j in range(NX):
             sdiag_out[k, j] = ps[j, j]
-        x = nom[k].copy()
-        _inject(x, e)
-        cc = _coil_cov(x, ps, lever)
-        scoil_out[k, 0] = cc[0, 0]
-        scoil_out[k, 1] = cc[1, 1]
-        scoil_out[k, 2] = cc[2, 2]
-    e_next[:] = e
-    ps_next[:, :] = ps
+        _coil_var(xk, ps, lever, r, scoil_out, k)
+
+
+@njit(cache=True)
+def run_smoother(  # type: ignore[no-untyped-def]
+    c_hi,
+    c_lo,
+    chunk,
+    t,
+    gyro,
+    acc,
+    g_n,
+    w_ie,
+    lever,
+    qc,
+    corr_len,
+    ckpt_x,
+    ckpt_p,
+    m_epoch,
+    m_group,
+    m_source,
+    m_kind,
+    m_z,
+    m_r,
+    m_par,
+    gates,
+    timeouts,
+    status,
+    dx_out,
+    nom,
+    e,
+    ps,
+    sdiag_out,
+    scoil_out,
+    buf_post,
+    buf_prior,
+    buf_phi,
+):
+    """Replay and sweep back the chunks ``c_hi, c_hi - 1, ..., c_lo`` (chunk c covers epochs
+    ``c chunk .. min((c + 1) chunk, N - 1)``), all inside compiled code. On the first call
+    (``c_hi`` the last chunk) ``ps`` is taken from the replayed P+ at the last epoch."""
+    n = len(t)
+    last_fused = np.zeros(len(gates))
+    dist_last = np.zeros(MAX_SENSORS + 1)
+    r_epoch = np.zeros(1, np.int64)
+    r_dx = np.zeros((1, NX))
+    n_r = np.zeros(1, np.int64)
+    tel = np.zeros((1, 3))
+    d_f = np.zeros((1, 17))
+    d_e = np.zeros((1, NX))
+    d_3 = np.zeros((1, 3))
+    d_p = np.zeros((1, NX, NX))
+    for c in range(c_hi, c_lo - 1, -1):
+        k0 = c * chunk
+        k_end = min(k0 + chunk, n - 1)
+        row_begin = np.searchsorted(m_epoch, k0 + 1)
+        run_filter(
+            t, gyro, acc, g_n, w_ie, lever, qc, corr_len, ckpt_x[c], ckpt_p[c], k0, k_end,
+            row_begin, m_epoch, m_group, m_source, m_kind, m_z, m_r, m_par, gates, timeouts,
+            True, status, tel, last_fused, dist_last, r_epoch, r_epoch, r_dx, n_r, d_f, d_e,
+            d_3, d_e, chunk, d_f, d_p, buf_post, buf_prior, buf_phi,
+        )  # fmt: skip
+        if k_end == n - 1:
+            ps[:, :] = buf_post[k_end - k0]
+        smooth_chunk(
+            k0, k_end, buf_post, buf_prior, buf_phi, dx_out, e, ps, nom, lever, sdiag_out,
+            scoil_out,
+        )  # fmt: skip

@@ -38,6 +38,8 @@ from sweepmap.types import (
 )
 
 Progress = Callable[[str, float], None]
+#: chunks the compiled smoother sweeps per call from Python (progress granularity)
+_CHUNKS_PER_CALL = 64
 
 
 @dataclass(frozen=True)
@@ -230,7 +232,7 @@ def prepare(
 
 
 def _trajectory(
-    prep: Prepared, nom: FloatArray, pdiag: FloatArray, coil_var: FloatArray
+    prep: Prepared, nom: FloatArray, pdiag: np.ndarray, coil_var: np.ndarray
 ) -> NavTrajectory:
     """Coil-centre trajectory from IMU-point nominal states (N, 17) and covariance diagonals."""
     q = nom[:, 6:10]
@@ -259,8 +261,8 @@ def _trajectory(
 @dataclass
 class _Forward:
     nom: FloatArray
-    pdiag: FloatArray
-    coil: FloatArray
+    pdiag: np.ndarray  # float32 variances
+    coil: np.ndarray
     dx: FloatArray
     status: np.ndarray
     tel: FloatArray
@@ -276,13 +278,15 @@ def _forward(prep: Prepared, chunk: int) -> _Forward:
     n = len(prep.time)
     rows = prep.rows
     m = len(rows)
-    nom = np.zeros((n, N_NOMINAL))
-    pdiag = np.zeros((n, N_ERROR))
-    coil = np.zeros((n, 3))
-    dx = np.zeros((n, N_ERROR))
+    nom = np.empty((n, N_NOMINAL))
+    # variances only feed the sds: float32 (7 significant digits) halves their storage
+    pdiag = np.empty((n, N_ERROR), np.float32)
+    coil = np.empty((n, 3), np.float32)
+    dx = np.empty((n, N_ERROR))
     nom[0] = prep.x0
     pdiag[0] = np.diag(prep.p0)
-    coil[0] = np.diag(kf._coil_cov(prep.x0, prep.p0, prep.lever_b))
+    dx[0] = 0.0
+    kf._coil_var(prep.x0, prep.p0, prep.lever_b, np.empty((3, 3)), coil, 0)
     status = np.full(m, kf.NOT_USED, dtype=np.int64)
     tel = np.full((m, 3), np.nan)
     n_ck = (n - 1) // chunk + 1
@@ -347,103 +351,36 @@ def _forward(prep: Prepared, chunk: int) -> _Forward:
 
 
 def _smooth(prep: Prepared, fw: _Forward, chunk: int, progress: Progress) -> tuple[FloatArray, ...]:
+    """The RTS smoother over the whole log, chunk by chunk from the end (compiled; Python
+    only calls it every ``_CHUNKS_PER_CALL`` chunks, for the progress report).
+
+    Overwrites ``fw.nom`` with the smoothed nominal states (the filtered trajectory must be
+    built before); returns ``(nominal, variance diagonals, coil variances)``."""
     n = len(prep.time)
     rows = prep.rows
-    e_out = np.zeros((n, N_ERROR))
-    sdiag = fw.pdiag.copy()
-    scoil = fw.coil.copy()
-    e_next = np.zeros(N_ERROR)
-    ps_next = np.zeros((N_ERROR, N_ERROR))
-    buf_post = np.zeros((chunk + 1, N_ERROR, N_ERROR))
-    buf_prior = np.zeros((chunk + 1, N_ERROR, N_ERROR))
-    buf_phi = np.zeros((chunk + 1, N_ERROR, N_ERROR))
-    dummy_f = np.zeros((1, N_NOMINAL))
-    dummy_e = np.zeros((1, N_ERROR))
-    dummy_3 = np.zeros((1, 3))
-    last_fused = np.zeros(len(SOURCES))
-    dist_last = np.zeros(MAX_SENSORS + 1)
-    r_epoch = np.zeros(1, np.int64)
-    r_dx = np.zeros((1, N_ERROR))
-    n_r = np.zeros(1, np.int64)
-    tel = np.zeros((len(rows), 3))
-    starts = list(range(0, n - 1, chunk))
-    first = True
-    for ci, c in enumerate(reversed(starts)):
-        k_end = min(c + chunk, n - 1)
-        row_begin = int(np.searchsorted(rows.epoch, c + 1))
-        kf.run_filter(
-            prep.time,
-            prep.gyro_b,
-            prep.acc_b,
-            prep.gravity_n,
-            prep.earth_rate_n,
-            prep.lever_b,
-            prep.qc,
-            prep.corr_len,
-            fw.ckpt_x[c // chunk],
-            fw.ckpt_p[c // chunk],
-            c,
-            k_end,
-            row_begin,
-            rows.epoch,
-            rows.group,
-            rows.source,
-            rows.kind,
-            rows.z,
-            rows.r,
-            rows.par,
-            prep.gates,
-            prep.timeouts,
-            True,
-            fw.status,
-            tel,
-            last_fused,
-            dist_last,
-            r_epoch,
-            r_epoch,
-            r_dx,
-            n_r,
-            dummy_f,
-            dummy_e,
-            dummy_3,
-            dummy_e,
-            chunk,
-            dummy_f,
-            np.zeros((1, N_ERROR, N_ERROR)),
-            buf_post,
-            buf_prior,
-            buf_phi,
-        )
-        if first:
-            ps_next[:, :] = buf_post[k_end - c]
-            first = False
-        kf.smooth_chunk(
-            c,
-            k_end,
-            buf_post,
-            buf_prior,
-            buf_phi,
-            fw.dx,
-            e_next,
-            ps_next,
-            fw.nom,
-            prep.lever_b,
-            e_out,
-            sdiag,
-            scoil,
-        )
-        progress("smoother", 0.5 + 0.5 * (ci + 1) / len(starts))
-    return e_out, sdiag, scoil
-
-
-def _apply_errors(nom: FloatArray, e: FloatArray) -> FloatArray:
-    out = nom.copy()
-    out[:, 0:6] += e[:, 0:6]
-    dq = rotations.from_rotvec(e[:, 6:9])
-    out[:, 6:10] = rotations.quat_normalize(rotations.quat_multiply(dq, nom[:, 6:10]))
-    out[:, 10:16] += e[:, 9:15]
-    out[:, 16] += e[:, 15]
-    return out
+    sdiag = np.empty_like(fw.pdiag)
+    scoil = np.empty_like(fw.coil)
+    sdiag[n - 1] = fw.pdiag[n - 1]
+    scoil[n - 1] = fw.coil[n - 1]
+    e = np.zeros(N_ERROR)
+    ps = np.zeros((N_ERROR, N_ERROR))
+    buf_post = np.empty((chunk + 1, N_ERROR, N_ERROR))
+    buf_prior = np.empty((chunk + 1, N_ERROR, N_ERROR))
+    buf_phi = np.empty((chunk + 1, N_ERROR, N_ERROR))
+    n_chunks = (n - 2) // chunk + 1
+    c_hi = n_chunks - 1
+    while c_hi >= 0:
+        c_lo = max(0, c_hi - _CHUNKS_PER_CALL + 1)
+        kf.run_smoother(
+            c_hi, c_lo, chunk, prep.time, prep.gyro_b, prep.acc_b, prep.gravity_n,
+            prep.earth_rate_n, prep.lever_b, prep.qc, prep.corr_len, fw.ckpt_x, fw.ckpt_p,
+            rows.epoch, rows.group, rows.source, rows.kind, rows.z, rows.r, rows.par,
+            prep.gates, prep.timeouts, fw.status, fw.dx, fw.nom, e, ps, sdiag, scoil,
+            buf_post, buf_prior, buf_phi,
+        )  # fmt: skip
+        progress("smoother", 0.5 + 0.5 * (n_chunks - c_lo) / n_chunks)
+        c_hi = c_lo - 1
+    return fw.nom, sdiag, scoil
 
 
 def _telemetry(prep: Prepared, fw: _Forward) -> tuple[NavTelemetry, tuple[NavSourceStatus, ...]]:
@@ -534,8 +471,8 @@ def navigate(
     smoothed = None
     if smooth:
         say("smoother", 0.5)
-        e, sdiag, scoil = _smooth(prep, fw, chunk, say)
-        smoothed = _trajectory(prep, _apply_errors(fw.nom, e), sdiag, scoil)
+        snom, sdiag, scoil = _smooth(prep, fw, chunk, say)
+        smoothed = _trajectory(prep, snom, sdiag, scoil)
     tel, sources = _telemetry(prep, fw)
     resets = tuple(
         NavReset(

@@ -211,11 +211,20 @@ def midpoint_weights(time: FloatArray, k: int) -> FloatArray:
     interpolation leaves a bias of ``h^2 / 12`` times the rate's second derivative, which
     integrates into a ~1e-5 rad attitude error and a mm-level drift in 10 s of sweeps."""
     out = np.zeros(4)
+    midpoint_weights_into(time, k, out)
+    return out
+
+
+@njit(cache=True)
+def midpoint_weights_into(time: FloatArray, k: int, out: FloatArray) -> None:
+    """:func:`midpoint_weights` into a (4,) buffer (numba, no temporaries)."""
     n = len(time)
     if k < 1 or k + 2 >= n:
+        out[0] = 0.0
         out[1] = 0.5
         out[2] = 0.5
-        return out
+        out[3] = 0.0
+        return
     tm = 0.5 * (time[k] + time[k + 1])
     for i in range(4):
         ti = time[k - 1 + i]
@@ -225,7 +234,6 @@ def midpoint_weights(time: FloatArray, k: int) -> FloatArray:
                 tj = time[k - 1 + j]
                 w *= (tm - tj) / (ti - tj)
         out[i] = w
-    return out
 
 
 @njit(cache=True)
@@ -238,6 +246,102 @@ def midpoint(values: FloatArray, k: int, weights: FloatArray) -> FloatArray:
         if weights[i] != 0.0 and 0 <= j < n:
             out += weights[i] * values[j]
     return out
+
+
+@njit(cache=True)
+def rk4_derivative(  # type: ignore[no-untyped-def]
+    q0, q1, q2, q3, vx, vy, vz, wx, wy, wz, fx, fy, fz, g_n, w_ie
+):
+    """Scalar form of the mechanisation ODE for the compiled filter (no temporaries):
+    ``(dq (4), dv (3))`` at ``q``, ``v`` for body rate ``w`` and specific force ``f``."""
+    r00 = 1 - 2 * (q2 * q2 + q3 * q3)
+    r01 = 2 * (q1 * q2 - q0 * q3)
+    r02 = 2 * (q1 * q3 + q0 * q2)
+    r10 = 2 * (q1 * q2 + q0 * q3)
+    r11 = 1 - 2 * (q1 * q1 + q3 * q3)
+    r12 = 2 * (q2 * q3 - q0 * q1)
+    r20 = 2 * (q1 * q3 - q0 * q2)
+    r21 = 2 * (q2 * q3 + q0 * q1)
+    r22 = 1 - 2 * (q1 * q1 + q2 * q2)
+    ex, ey, ez = w_ie[0], w_ie[1], w_ie[2]
+    ax = wx - (r00 * ex + r10 * ey + r20 * ez)
+    ay = wy - (r01 * ex + r11 * ey + r21 * ez)
+    az = wz - (r02 * ex + r12 * ey + r22 * ez)
+    dq0 = 0.5 * (-q1 * ax - q2 * ay - q3 * az)
+    dq1 = 0.5 * (q0 * ax + q2 * az - q3 * ay)
+    dq2 = 0.5 * (q0 * ay - q1 * az + q3 * ax)
+    dq3 = 0.5 * (q0 * az + q1 * ay - q2 * ax)
+    dvx = r00 * fx + r01 * fy + r02 * fz + g_n[0] - 2.0 * (ey * vz - ez * vy)
+    dvy = r10 * fx + r11 * fy + r12 * fz + g_n[1] - 2.0 * (ez * vx - ex * vz)
+    dvz = r20 * fx + r21 * fy + r22 * fz + g_n[2] - 2.0 * (ex * vy - ey * vx)
+    return dq0, dq1, dq2, dq3, dvx, dvy, dvz
+
+
+@njit(cache=True)
+def strapdown_step_inplace(  # type: ignore[no-untyped-def]
+    x, gyro, acc, k, wts, h, g_n, w_ie
+):
+    """:func:`strapdown_step` on the nominal state ``x`` (17,) in place, from sample k-1 to k,
+    with the biases ``x[10:16]`` removed from the samples; no temporaries (numba)."""
+    ba0, ba1, ba2 = x[10], x[11], x[12]
+    bg0, bg1, bg2 = x[13], x[14], x[15]
+    n = gyro.shape[0]
+    wm0 = wm1 = wm2 = fm0 = fm1 = fm2 = 0.0
+    for i in range(4):
+        j = k - 2 + i
+        c = wts[i]
+        if c != 0.0 and 0 <= j < n:
+            wm0 += c * gyro[j, 0]
+            wm1 += c * gyro[j, 1]
+            wm2 += c * gyro[j, 2]
+            fm0 += c * acc[j, 0]
+            fm1 += c * acc[j, 1]
+            fm2 += c * acc[j, 2]
+    wm0 -= bg0
+    wm1 -= bg1
+    wm2 -= bg2
+    fm0 -= ba0
+    fm1 -= ba1
+    fm2 -= ba2
+    a = k - 1
+    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
+    vx, vy, vz = x[3], x[4], x[5]
+    a0, a1, a2, a3, b0, b1, b2 = rk4_derivative(
+        q0, q1, q2, q3, vx, vy, vz,
+        gyro[a, 0] - bg0, gyro[a, 1] - bg1, gyro[a, 2] - bg2,
+        acc[a, 0] - ba0, acc[a, 1] - ba1, acc[a, 2] - ba2, g_n, w_ie,
+    )  # fmt: skip
+    hh = 0.5 * h
+    v2x, v2y, v2z = vx + hh * b0, vy + hh * b1, vz + hh * b2
+    c0, c1, c2, c3, d0, d1, d2 = rk4_derivative(
+        q0 + hh * a0, q1 + hh * a1, q2 + hh * a2, q3 + hh * a3, v2x, v2y, v2z,
+        wm0, wm1, wm2, fm0, fm1, fm2, g_n, w_ie,
+    )  # fmt: skip
+    v3x, v3y, v3z = vx + hh * d0, vy + hh * d1, vz + hh * d2
+    e0, e1, e2, e3, f0, f1, f2 = rk4_derivative(
+        q0 + hh * c0, q1 + hh * c1, q2 + hh * c2, q3 + hh * c3, v3x, v3y, v3z,
+        wm0, wm1, wm2, fm0, fm1, fm2, g_n, w_ie,
+    )  # fmt: skip
+    g0, g1, g2, g3, e4, e5, e6 = rk4_derivative(
+        q0 + h * e0, q1 + h * e1, q2 + h * e2, q3 + h * e3,
+        vx + h * f0, vy + h * f1, vz + h * f2,
+        gyro[k, 0] - bg0, gyro[k, 1] - bg1, gyro[k, 2] - bg2,
+        acc[k, 0] - ba0, acc[k, 1] - ba1, acc[k, 2] - ba2, g_n, w_ie,
+    )  # fmt: skip
+    s6 = h / 6.0
+    n0 = q0 + s6 * (a0 + 2 * c0 + 2 * e0 + g0)
+    n1 = q1 + s6 * (a1 + 2 * c1 + 2 * e1 + g1)
+    n2 = q2 + s6 * (a2 + 2 * c2 + 2 * e2 + g2)
+    n3 = q3 + s6 * (a3 + 2 * c3 + 2 * e3 + g3)
+    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    nvx = vx + s6 * (b0 + 2 * d0 + 2 * f0 + e4)
+    nvy = vy + s6 * (b1 + 2 * d1 + 2 * f1 + e5)
+    nvz = vz + s6 * (b2 + 2 * d2 + 2 * f2 + e6)
+    x[0] += s6 * (vx + 2 * v2x + 2 * v3x + nvx)
+    x[1] += s6 * (vy + 2 * v2y + 2 * v3y + nvy)
+    x[2] += s6 * (vz + 2 * v2z + 2 * v3z + nvz)
+    x[3], x[4], x[5] = nvx, nvy, nvz
+    x[6], x[7], x[8], x[9] = n0 / nn, n1 / nn, n2 / nn, n3 / nn
 
 
 @njit(cache=True)

@@ -24,7 +24,6 @@ from numba import njit
 
 from sweepmap.navigation.aiding.rows import KIND_MAG, Rows, empty_rows, make_rows
 from sweepmap.navigation.config import MAGNETOMETER, NavigationConfig
-from sweepmap.navigation.strapdown import quat_to_matrix, skew
 from sweepmap.types import FloatArray
 
 
@@ -63,27 +62,28 @@ def _wrap(a: float) -> float:
 
 
 @njit(cache=True)
-def magnetometer_model(x: FloatArray, par: FloatArray) -> tuple[float, FloatArray]:
-    """Innovation [rad] and (16,) Jacobian of the magnetic heading (numba)."""
-    r = quat_to_matrix(x[6:10])
-    y = r @ par[0:3]
-    b = par[3:6]
-    hh = y[0] ** 2 + y[1] ** 2
-    innov = _wrap(math.atan2(b[1], b[0]) - math.atan2(y[1], y[0]))
-    g = np.zeros(3)
-    g[0] = -y[1] / hh
-    g[1] = y[0] / hh
-    h = np.zeros(16)
-    h[6:9] = -(g @ skew(y))
-    return innov, h
+def magnetometer_model(x, r, par, h):  # type: ignore[no-untyped-def]
+    """Innovation [rad] of the magnetic heading; Jacobian into the zeroed ``h`` (numba)."""
+    y0 = r[0, 0] * par[0] + r[0, 1] * par[1] + r[0, 2] * par[2]
+    y1 = r[1, 0] * par[0] + r[1, 1] * par[1] + r[1, 2] * par[2]
+    y2 = r[2, 0] * par[0] + r[2, 1] * par[1] + r[2, 2] * par[2]
+    hh = y0**2 + y1**2
+    innov = _wrap(math.atan2(par[4], par[3]) - math.atan2(y1, y0))
+    g0 = -y1 / hh
+    g1 = y0 / hh
+    # -(g^T [y]x) = -(g x y), g = (g0, g1, 0)
+    h[6] = -(g1 * y2)
+    h[7] = g0 * y2
+    h[8] = -(g0 * y1 - g1 * y0)
+    return innov
 
 
 @njit(cache=True)
-def magnetometer_undisturbed(x: FloatArray, par: FloatArray) -> bool:
+def magnetometer_undisturbed(r, par) -> bool:  # type: ignore[no-untyped-def]
     """Control: the dip of the measured field matches the reference's (numba)."""
-    r = quat_to_matrix(x[6:10])
-    y = r @ par[0:3]
-    b = par[3:6]
-    dip = math.atan2(-y[2], math.hypot(y[0], y[1]))
-    dip_ref = math.atan2(-b[2], math.hypot(b[0], b[1]))
+    y0 = r[0, 0] * par[0] + r[0, 1] * par[1] + r[0, 2] * par[2]
+    y1 = r[1, 0] * par[0] + r[1, 1] * par[1] + r[1, 2] * par[2]
+    y2 = r[2, 0] * par[0] + r[2, 1] * par[1] + r[2, 2] * par[2]
+    dip = math.atan2(-y2, math.hypot(y0, y1))
+    dip_ref = math.atan2(-par[5], math.hypot(par[3], par[4]))
     return bool(abs(dip - dip_ref) < par[6])

@@ -9,7 +9,8 @@ and the model moves the prediction back by ``dt = t_epoch - t_fix`` with the est
 velocity, ``h = u . (p_coil - v_coil dt)``. The speed is one row, ``h = u . v_coil``. The
 fitted height above the disc tops, when finite, is a third source: the coil centre's
 ``upward = height - depth_m`` of the marker (the same position model with ``u = (0, 0, 1)``),
-sigma ``marker_height_sd``.
+sigma ``marker_height_sd``. A fix with an along/across ``correlation`` c (a yawed head) is
+fused along the principal axes of its covariance ``[[sa^2, c sa sc], [c sa sc, sc^2]]``.
 
 Row parameters: ``par[0:3]`` the site unit vector u, ``par[3]`` dt [s].
 """
@@ -33,7 +34,6 @@ from sweepmap.navigation.config import (
     MARKER_SPEED,
     NavigationConfig,
 )
-from sweepmap.navigation.strapdown import cross, quat_to_matrix, skew
 from sweepmap.types import FloatArray, MarkerFixes, MarkerSpec
 
 
@@ -62,6 +62,24 @@ def marker_control(
     speed = np.nan_to_num(fixes.speed[idx], nan=0.0)
     r_along = fixes.sd_along[idx] ** 2 + (speed * sd_t) ** 2
     r_across = fixes.sd_across[idx] ** 2
+    corr = getattr(fixes, "correlation", None)
+    if corr is not None:
+        # correlated along/across errors: fuse along the principal axes of the 2 x 2
+        # covariance instead (two independent scalar rows again)
+        off = np.nan_to_num(np.asarray(corr, float)[idx]) * fixes.sd_along[idx]
+        off = off * fixes.sd_across[idx]
+        # the eigenvector nearest the marker axis (theta = 0 without correlation)
+        sgn = np.where(r_along >= r_across, 1.0, -1.0)
+        th = 0.5 * np.arctan2(sgn * 2.0 * off, sgn * (r_along - r_across))
+        c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+        u_fix, w_fix = c * u + s * w, -s * u + c * w
+        ct, st = np.cos(th), np.sin(th)
+        r_along, r_across = (
+            r_along * ct**2 + 2 * off * ct * st + r_across * st**2,
+            r_along * st**2 - 2 * off * ct * st + r_across * ct**2,
+        )
+    else:
+        u_fix, w_fix = u, w
     n = len(idx)
     groups = np.arange(n)
     pos_rows = make_rows(
@@ -69,9 +87,11 @@ def marker_control(
         np.repeat(groups, 2),
         MARKER_POSITION,
         KIND_POSITION,
-        np.column_stack([np.sum(u[:, :2] * pos, axis=1), np.sum(w[:, :2] * pos, axis=1)]).ravel(),
+        np.column_stack(
+            [np.sum(u_fix[:, :2] * pos, axis=1), np.sum(w_fix[:, :2] * pos, axis=1)]
+        ).ravel(),
         np.column_stack([r_along, r_across]).ravel(),
-        np.column_stack([u, dt, w, dt]).reshape(2 * n, 4),
+        np.column_stack([u_fix, dt, w_fix, dt]).reshape(2 * n, 4),
         np.repeat(t, 2),
     )
     speed_rows = empty_rows()
@@ -110,23 +130,32 @@ def marker_control(
 
 
 @njit(cache=True)
-def position_model(
-    x: FloatArray, par: FloatArray, z: float, w_b: FloatArray, lever_b: FloatArray
-) -> tuple[float, FloatArray]:
-    """Innovation and (16,) Jacobian of the coil-centre position along ``par[0:3]`` (numba).
+def position_model(  # type: ignore[no-untyped-def]
+    x, r, par, z, w_b, lever_b, h
+):
+    """Innovation of the coil-centre position along ``par[0:3]``; its Jacobian into the
+    zeroed (16,) ``h``; ``r`` the current rotation matrix (numba, no temporaries).
 
     ``p_coil = p - R l`` with ``R = (I + [phi]x) R_hat`` gives ``d p_coil / d phi = [R_hat l]x``.
     """
-    r = quat_to_matrix(x[6:10])
-    u = par[0:3]
+    u0, u1, u2 = par[0], par[1], par[2]
     dt = par[3]
-    rl = r @ lever_b
-    v_c = x[3:6] - r @ cross(w_b, lever_b)
+    l0, l1, l2 = lever_b[0], lever_b[1], lever_b[2]
+    c0 = w_b[1] * l2 - w_b[2] * l1
+    c1 = w_b[2] * l0 - w_b[0] * l2
+    c2 = w_b[0] * l1 - w_b[1] * l0
     pred = 0.0
+    a0 = r[0, 0] * l0 + r[0, 1] * l1 + r[0, 2] * l2
+    a1 = r[1, 0] * l0 + r[1, 1] * l1 + r[1, 2] * l2
+    a2 = r[2, 0] * l0 + r[2, 1] * l1 + r[2, 2] * l2
     for i in range(3):
-        pred += u[i] * (x[i] - rl[i] - v_c[i] * dt)
-    h = np.zeros(16)
-    h[0:3] = u
-    h[3:6] = -u * dt
-    h[6:9] = u @ skew(rl)
-    return z - pred, h
+        vc = x[3 + i] - (r[i, 0] * c0 + r[i, 1] * c1 + r[i, 2] * c2)
+        rli = a0 if i == 0 else (a1 if i == 1 else a2)
+        pred += par[i] * (x[i] - rli - vc * dt)
+    h[0], h[1], h[2] = u0, u1, u2
+    h[3], h[4], h[5] = -u0 * dt, -u1 * dt, -u2 * dt
+    # u^T [a]x = u x a
+    h[6] = u1 * a2 - u2 * a1
+    h[7] = u2 * a0 - u0 * a2
+    h[8] = u0 * a1 - u1 * a0
+    return z - pred

@@ -29,7 +29,6 @@ from numba import njit
 
 from sweepmap.navigation.aiding.rows import KIND_RANGE, Rows, empty_rows, make_rows, nearest_epoch
 from sweepmap.navigation.config import RANGE, NavigationConfig
-from sweepmap.navigation.strapdown import quat_to_matrix
 from sweepmap.types import FloatArray, RangeData, RangeSensorConfig
 
 MAX_SENSORS = 16
@@ -75,27 +74,27 @@ def range_control(
 
 
 @njit(cache=True)
-def range_model(
-    x: FloatArray, par: FloatArray, z: float, lever_b: FloatArray
-) -> tuple[float, FloatArray]:
-    """Innovation and (16,) Jacobian of a slant range (numba)."""
-    r = quat_to_matrix(x[6:10])
-    a = r @ (par[0:3] - lever_b)
-    d = r @ par[3:6]
-    num = x[2] + a[2] - x[16]
-    den = d[2]
+def range_model(  # type: ignore[no-untyped-def]
+    x, r, par, z, lever_b, h
+):
+    """Innovation of a slant range; Jacobian into the zeroed ``h`` (numba)."""
+    s0, s1, s2 = par[0] - lever_b[0], par[1] - lever_b[1], par[2] - lever_b[2]
+    a0 = r[0, 0] * s0 + r[0, 1] * s1 + r[0, 2] * s2
+    a1 = r[1, 0] * s0 + r[1, 1] * s1 + r[1, 2] * s2
+    a2 = r[2, 0] * s0 + r[2, 1] * s1 + r[2, 2] * s2
+    d0 = r[0, 0] * par[3] + r[0, 1] * par[4] + r[0, 2] * par[5]
+    d1 = r[1, 0] * par[3] + r[1, 1] * par[4] + r[1, 2] * par[5]
+    den = r[2, 0] * par[3] + r[2, 1] * par[4] + r[2, 2] * par[5]
+    num = x[2] + a2 - x[16]
     pred = -num / den
-    h = np.zeros(16)
     h[2] = -1.0 / den
     h[15] = 1.0 / den
-    h[6] = -a[1] / den + num / den**2 * d[1]
-    h[7] = a[0] / den - num / den**2 * d[0]
-    return z - pred, h
+    h[6] = -a1 / den + num / den**2 * d1
+    h[7] = a0 / den - num / den**2 * d0
+    return z - pred
 
 
 @njit(cache=True)
-def range_looks_down(x: FloatArray, par: FloatArray) -> bool:
+def range_looks_down(r, par) -> bool:  # type: ignore[no-untyped-def]
     """Control: the sensor's direction is within 60 deg of straight down (numba)."""
-    r = quat_to_matrix(x[6:10])
-    d = r @ par[3:6]
-    return bool(d[2] < -0.5)
+    return bool(r[2, 0] * par[3] + r[2, 1] * par[4] + r[2, 2] * par[5] < -0.5)

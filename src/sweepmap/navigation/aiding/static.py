@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 
 from sweepmap.navigation.aiding.rows import KIND_RATE, KIND_VELOCITY, Rows, make_rows
 from sweepmap.navigation.config import STATIC_RATE, STATIC_VELOCITY, NavigationConfig
-from sweepmap.navigation.strapdown import quat_to_matrix
 from sweepmap.types import FloatArray
 
 
@@ -105,16 +104,14 @@ def static_control(
 
 
 @njit(cache=True)
-def rate_model(
-    x: FloatArray, par: FloatArray, z: float, w_ie: FloatArray
-) -> tuple[float, FloatArray]:
-    """Innovation and (16,) Jacobian of a gyro axis at rest, ``e . (b_g + R^T W_ie)`` (numba)."""
-    r = quat_to_matrix(x[6:10])
-    e = par[0:3]
-    w_ie_b = r.T @ w_ie
+def rate_model(  # type: ignore[no-untyped-def]
+    x, r, par, z, w_ie, h
+):
+    """Innovation of a gyro axis at rest, ``e . (b_g + R^T W_ie)``; Jacobian into the zeroed
+    ``h`` (numba)."""
     pred = 0.0
     for i in range(3):
-        pred += e[i] * (x[13 + i] + w_ie_b[i])
-    h = np.zeros(16)
-    h[12:15] = e
-    return z - pred, h
+        w = r[0, i] * w_ie[0] + r[1, i] * w_ie[1] + r[2, i] * w_ie[2]
+        pred += par[i] * (x[13 + i] + w)
+        h[12 + i] = par[i]
+    return z - pred

@@ -15,9 +15,21 @@ accelerometer low-passed over ``2 turn_window_s`` (the wrist's roll into the swi
 out; at the turn it is ~0 anyway), smoothed over 5 samples; a turn is a sign change of
 ``psi'`` with ``|psi'| >= turn_min_rate`` on both sides within ``turn_window_s``.
 
-Noise. The detected instant is off by the rate noise over the slope of ``psi'`` (~2-3 ms)
-plus the rounding to the nearest epoch (sd h / sqrt(12)); times the turn's acceleration
-(~2 m/s^2) that is ~0.01 m/s, hence ``turn_velocity_sd`` = 0.015 m/s.
+The tilt comes from the specific force low-passed over one sweep period (twice the median
+interval of a first detection with ``turn_tilt_window_s`` = 3 s): the sweep's horizontal
+acceleration (3-4 m/s^2 at a reversal of a 0.7 m half-sweep) is periodic and averages out
+over a period, but not over the 0.8 s used before, where the tilt error it caused made the
+detected reversal 7 ms (rms) off the true one.
+Measured against the simulator's truth (5 seeds, 183 turns): timing sd 7.1 ms with a 0.8 s
+window, 5.2 ms (1.5 s), 2.9 ms (3 s), 3.2 ms (4 s); bias < 1 ms.
+
+Noise. The velocity error is the timing error times the turn's acceleration, which the IMU
+measures: ``a_u`` = the levelled body-y specific force at the turn (``cos(roll) f_y - sin(roll)
+f_z``; the lever arm's small rotational terms are left out). So each row has
+``R = turn_velocity_sd^2 + (turn_timing_sd_s a_u)^2``, and the rounding to the nearest epoch
+is not noise but predicted: ``z = a_u (t_epoch - t_turn)``. ``turn_velocity_sd`` is the
+floor for what a real operator adds (the head's heading is not exactly the bearing from a
+fixed pivot: wrist yaw, a moving shoulder).
 """
 
 from __future__ import annotations
@@ -32,7 +44,6 @@ from sweepmap.calibration.alignment import level
 from sweepmap.navigation.aiding.rows import KIND_TURN, Rows, make_rows
 from sweepmap.navigation.aiding.velocity import velocity_along
 from sweepmap.navigation.config import TURN_ZUPT, NavigationConfig
-from sweepmap.navigation.strapdown import quat_to_matrix
 from sweepmap.types import FloatArray
 
 
@@ -45,13 +56,20 @@ def _moving_mean(x: FloatArray, w: int) -> FloatArray:
     return np.asarray((c[hi] - c[lo]) / cnt)
 
 
+def _tilt(time: FloatArray, acc_b: FloatArray, window_s: float) -> tuple[FloatArray, FloatArray]:
+    """(pitch, roll) from the specific force low-passed over ``window_s``."""
+    fs = 1.0 / float(np.median(np.diff(time)))
+    f_lp = _moving_mean(acc_b, max(3, round(window_s * fs)))
+    pitch, roll = level(f_lp)
+    return np.asarray(pitch, float), np.asarray(roll, float)
+
+
 def heading_rate(
     time: FloatArray, gyro_b: FloatArray, acc_b: FloatArray, window_s: float
 ) -> FloatArray:
-    """(N,) heading rate [rad/s] from the body rate and the low-passed specific force."""
-    fs = 1.0 / float(np.median(np.diff(time)))
-    f_lp = _moving_mean(acc_b, max(3, round(2 * window_s * fs)))
-    pitch, roll = level(f_lp)
+    """(N,) heading rate [rad/s] from the body rate and the specific force low-passed over
+    ``window_s`` (the tilt)."""
+    pitch, roll = _tilt(time, acc_b, window_s)
     rate = (np.sin(roll) * gyro_b[:, 1] + np.cos(roll) * gyro_b[:, 2]) / np.cos(pitch)
     return _moving_mean(np.asarray(rate, float), 5)
 
@@ -62,7 +80,22 @@ def detect_turns(
     """(K,) times [s] of the sweep reversals."""
     if len(time) < 10:
         return np.zeros(0)
-    rate = heading_rate(time, gyro_b, acc_b, config.turn_window_s)
+    out = _detect(time, gyro_b, acc_b, config, config.turn_tilt_window_s)
+    if len(out) >= 5:
+        # the tilt window = one sweep period (two reversals), measured from the first pass
+        period = 2.0 * float(np.median(np.diff(out)))
+        out = _detect(time, gyro_b, acc_b, config, float(np.clip(period, 1.0, 8.0)))
+    return out
+
+
+def _detect(
+    time: FloatArray,
+    gyro_b: FloatArray,
+    acc_b: FloatArray,
+    config: NavigationConfig,
+    tilt_window_s: float,
+) -> FloatArray:
+    rate = heading_rate(time, gyro_b, acc_b, tilt_window_s)
     fs = 1.0 / float(np.median(np.diff(time)))
     w = max(2, round(config.turn_window_s * fs))
     s = np.sign(rate)
@@ -100,31 +133,27 @@ def turn_control(
     from sweepmap.navigation.aiding.rows import nearest_epoch
 
     tc = detect_turns(time, gyro_b, acc_b, config)
+    period = 2.0 * float(np.median(np.diff(tc))) if len(tc) >= 5 else config.turn_tilt_window_s
+    tilt_window = float(np.clip(period, 1.0, 8.0)) if len(tc) >= 5 else period
     epoch = nearest_epoch(time, tc) if len(tc) else np.zeros(0, np.int64)
     keep = ~static[epoch] if len(tc) else np.zeros(0, bool)
     epoch, tc = epoch[keep], tc[keep]
     n = len(tc)
-    return make_rows(
-        epoch,
-        np.arange(n),
-        TURN_ZUPT,
-        KIND_TURN,
-        np.zeros(n),
-        np.full(n, config.turn_velocity_sd**2),
-        np.zeros((n, 3)),
-        tc,
-    )
+    # across-heading acceleration at the turn: levelled body y of the specific force
+    _, roll = _tilt(time, acc_b, tilt_window)
+    a_u = np.cos(roll[epoch]) * acc_b[epoch, 1] - np.sin(roll[epoch]) * acc_b[epoch, 2]
+    # v_across(t_epoch) = a_u (t_epoch - t_turn): the rounding to the epoch is predicted
+    z = a_u * (time[epoch] - tc)
+    var = config.turn_velocity_sd**2 + (config.turn_timing_sd_s * a_u) ** 2
+    return make_rows(epoch, np.arange(n), TURN_ZUPT, KIND_TURN, z, var, np.zeros((n, 3)), tc)
 
 
 @njit(cache=True)
-def turn_model(
-    x: FloatArray, z: float, w_b: FloatArray, lever_b: FloatArray
-) -> tuple[float, FloatArray]:
-    """Innovation and (16,) Jacobian of the coil velocity across the heading (numba)."""
-    r = quat_to_matrix(x[6:10])
+def turn_model(  # type: ignore[no-untyped-def]
+    x, r, par, z, w_b, lever_b, h
+):
+    """Innovation and Jacobian (into the zeroed ``h``) of the coil velocity across the
+    heading (numba)."""
     cx, cy = r[0, 0], r[1, 0]
     norm = math.hypot(cx, cy)
-    u = np.zeros(3)
-    u[0] = -cy / norm
-    u[1] = cx / norm
-    return velocity_along(x, u, z, w_b, lever_b)
+    return velocity_along(x, r, -cy / norm, cx / norm, 0.0, z, w_b, lever_b, h)

@@ -1,0 +1,559 @@
+"""Marker fixes with a motion prior ("map matching"; docs/markers.md).
+
+A preliminary trajectory (:class:`sweepmap.types.NavTrajectory`, the navigation run without
+marker fixes) gives, for every detector sample, the head's attitude, its height and the shape
+of its relative motion. Its absolute position drifts (it is unaided), so it is used only for
+relative motion and attitude; each candidate's model is
+
+``z(t) = g * sum_discs response(R_mb(t)^T (disc_m - p_m(t))) + baseline(t)``,
+``p_m(t) = R_mn (p_nav(t) - c_marker) + (d_along + dv (t - t_ref), d_across, dh)``
+
+with the marker-frame offset ``(d_along, d_across)``, a constant along-track velocity error
+``dv``, a height offset ``dh`` (prior ``height_sd_m``), the complex gain ``g`` (prior 1 +-
+``motion_gain_sd``: the templates are absolute) and a complex quadratic baseline (soil,
+drift; projected out). The fit is a compiled Levenberg-Marquardt on the field grid with an
+analytic Jacobian (:func:`sweepmap.markers.kernel.motion_fit`).
+
+Detection: the signal of each pass (between turns of the prior's along-axis motion) is
+resampled to along-track distance and correlated in space with each marker's template (no
+speed grid; a reversed pass is the same function of position). Identification: every marker
+hypothesis is fitted; the best residual wins, with a margin to the runner-up; targets, soil
+and noise fail the chi-square, gain or amplitude tests.
+
+This module never imports :mod:`sweepmap.navigation`; it takes the container only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import fftconvolve
+
+from sweepmap import rotations
+from sweepmap.markers import kernel
+from sweepmap.types import MarkerFixes, MarkerSpec, NavTrajectory, Session
+
+if TYPE_CHECKING:
+    from sweepmap.markers.detect import MarkerConfig, MarkerDetection
+    from sweepmap.markers.templates import TemplateBank
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+Progress = Callable[[str, float], None]
+
+#: Fitted parameters of the motion model, in order (m, m, m/s, m, -, -, m/s).
+MOTION_PARAM_NAMES = (
+    "d_along",
+    "d_across",
+    "dv_along",
+    "dh",
+    "gain_re",
+    "gain_im",
+    "dv_across",
+)
+
+
+@dataclass(frozen=True)
+class MotionFit:
+    """The motion-model fit of one candidate (attached to its Detection).
+
+    Attributes
+    ----------
+    theta : (7,) float -- ``MOTION_PARAM_NAMES``.
+    cov : (7, 7) float -- ``H^-1`` in units of the measured sigma (the CRB of the model).
+    index : (N,) int -- detector samples of the window.
+    model_v : (N,) complex, V -- fitted marker imprint (gain applied, no baseline).
+    lateral_sign_ambiguous : bool -- the mirrored lateral offset fits about as well.
+    rss_mirror : float -- residual of the best opposite-sign lateral fit [sigma^2].
+    rss : float -- residual of this fit [sigma^2].
+    """
+
+    theta: FloatArray
+    cov: FloatArray
+    index: NDArray[np.int64]
+    model_v: ComplexArray
+    lateral_sign_ambiguous: bool
+    rss_mirror: float
+    rss: float = math.nan
+
+
+def prior_at(motion: NavTrajectory, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Position (N, 3), velocity (N, 3) and attitude matrices body -> site (N, 3, 3) of the
+    prior at times ``t`` (linear interpolation; quaternions sign-aligned and renormalised)."""
+    tt = np.asarray(motion.time, float)
+    pos = np.column_stack([np.interp(t, tt, motion.position_n[:, k]) for k in range(3)])
+    vel = np.column_stack([np.interp(t, tt, motion.velocity_n[:, k]) for k in range(3)])
+    q = np.array(motion.quat_nb, float, copy=True)
+    flip = np.sign(np.sum(q[1:] * q[:-1], axis=1))
+    flip[flip == 0] = 1.0
+    q[1:] *= np.cumprod(flip)[:, None]
+    qi = np.column_stack([np.interp(t, tt, q[:, k]) for k in range(4)])
+    qi /= np.linalg.norm(qi, axis=1, keepdims=True)
+    return pos, vel, rotations.as_matrix(qi)
+
+
+def range_height(
+    session: Session,
+    motion: NavTrajectory,
+    t: FloatArray,
+    *,
+    min_sensors: int = 1,
+    smooth_s: float = 1.5,
+) -> FloatArray:
+    """Height [m] of the coil centre above the ground at times ``t`` from the range sensors.
+
+    Sensor k at ``position_b`` looking along ``direction_b`` (body axes, about the coil
+    centre) reads the slant range ``r``; the ground point is ``p + R_nb (position_b + r
+    direction_b)``, so the coil centre is ``-(R_nb (position_b + r direction_b))_up`` above
+    it. ``R_nb`` is the prior's attitude (its tilt is good; its position is not used). Per
+    range epoch the median over the sensors that see the ground (finite, looking down), then
+    linear interpolation to ``t``; NaN everywhere when there are no usable readings.
+    """
+    rd = session.range
+    sensors = session.config.range_sensors
+    out = np.full(len(t), np.nan)
+    if rd is None or not sensors or len(rd.time) == 0:
+        return out
+    tr = np.asarray(rd.time, float)
+    inside = (tr >= motion.time[0]) & (tr <= motion.time[-1])
+    if not np.any(inside):
+        return out
+    tr = tr[inside]
+    ranges = np.asarray(rd.ranges, float)[inside][:, : len(sensors)]
+    _, _, r_nb = prior_at(motion, tr)
+    heights = np.full(ranges.shape, np.nan)
+    for k, sk in enumerate(sensors[: ranges.shape[1]]):
+        p_b = np.asarray(sk.position_b, float)
+        d_b = np.asarray(sk.direction_b, float)
+        a_up = r_nb[:, 2, :] @ p_b
+        d_up = r_nb[:, 2, :] @ d_b
+        r = ranges[:, k]
+        ok = np.isfinite(r) & (r > 0) & (d_up < -0.5)
+        heights[ok, k] = -(a_up[ok] + r[ok] * d_up[ok])
+    good = np.sum(np.isfinite(heights), axis=1) >= min_sensors
+    if not np.any(good):
+        return out
+    med = np.nanmedian(heights[good], axis=1)
+    if smooth_s <= 0.0:
+        return np.interp(t, tr[good], med)
+    # the prior's upward is smooth over a second but offset by decimetres; the ranges are
+    # absolute but carry noise, the roughness and early vegetation returns: a running median
+    # of their difference over ``smooth_s`` is the offset, the prior keeps the shape
+    tg = tr[good]
+    up = np.interp(tg, motion.time, motion.position_n[:, 2])
+    diff = med - up
+    off = _running_median(tg, diff, smooth_s)
+    return np.interp(t, motion.time, motion.position_n[:, 2]) + np.interp(t, tg, off)
+
+
+def _running_median(t: FloatArray, x: FloatArray, width_s: float) -> FloatArray:
+    """Median of ``x`` over ``|t' - t| <= width_s / 2`` at every sample (``t`` sorted)."""
+    lo = np.searchsorted(t, t - 0.5 * width_s, side="left")
+    hi = np.searchsorted(t, t + 0.5 * width_s, side="right")
+    return np.array([np.median(x[a:b]) for a, b in zip(lo, hi, strict=True)])
+
+
+def _r_mn(axis: float) -> FloatArray:
+    c, s = math.cos(axis), math.sin(axis)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _segments(v_along: FloatArray, v_min: float) -> list[tuple[int, int]]:
+    """Index ranges ``[i0, i1)`` of monotonic passes (|v| above ``v_min``, constant sign)."""
+    lab = np.where(np.abs(v_along) > v_min, np.sign(v_along), 0.0)
+    edges = np.flatnonzero(np.diff(lab) != 0) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(lab)]])
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if lab[a] != 0]
+
+
+def _space_score(zg: ComplexArray, tmpl: ComplexArray) -> FloatArray:
+    """Normalised real correlation of a signal on a distance grid with a template (both with
+    a local linear baseline removed); ``len(zg) - len(tmpl) + 1`` values ('valid')."""
+    w = len(tmpl)
+    x = np.arange(w) - (w - 1) / 2.0
+    ramp = x / np.sqrt(np.sum(x**2))
+    tt = tmpl - tmpl.mean()
+    tt = tt - ramp * np.sum(ramp * tt)
+    tn = tt / max(np.linalg.norm(tt), 1e-30)
+    c1 = np.concatenate([[0.0], np.cumsum(np.abs(zg) ** 2)])
+    cz = np.concatenate([[0.0], np.cumsum(zg)])
+    sum2 = c1[w:] - c1[:-w]
+    sum1 = cz[w:] - cz[:-w]
+    proj = fftconvolve(zg, ramp[::-1], mode="valid")
+    energy = np.maximum(sum2 - np.abs(sum1) ** 2 / w - np.abs(proj) ** 2, 1e-30)
+    corr = fftconvolve(zg, np.conj(tn)[::-1], mode="valid")
+    return np.asarray(corr.real / np.sqrt(energy), float)
+
+
+def _baseline_basis(tau: FloatArray, order: int) -> FloatArray:
+    span = max(float(np.max(np.abs(tau))), 1e-9)
+    x = tau / span
+    a = np.column_stack([x**k for k in range(order + 1)])
+    q, _ = np.linalg.qr(a)
+    return np.ascontiguousarray(q)
+
+
+def detect_with_motion(
+    session: Session,
+    bank: TemplateBank,
+    cfg: MarkerConfig,
+    motion: NavTrajectory,
+    say: Progress,
+) -> MarkerDetection:
+    """The motion-prior path of :func:`sweepmap.markers.detect.detect_markers`."""
+    return _detect_once(session, bank, cfg, motion, say)
+
+
+def _detect_once(
+    session: Session,
+    bank: TemplateBank,
+    cfg: MarkerConfig,
+    motion: NavTrajectory,
+    say: Progress,
+) -> MarkerDetection:
+    """One detection with the prior as given."""
+    from sweepmap.markers.detect import (
+        Detection,
+        MarkerDetection,
+        _disc_terms,
+        _empty_fixes,
+        estimate_noise,
+    )
+
+    assert session.detector is not None
+    markers = {m.id: m for m in session.markers if m.id in bank.templates}
+    t = np.asarray(session.detector.time, float) - bank.latency_s
+    z = np.asarray(session.detector.signal, complex)
+    inside = (t >= motion.time[0]) & (t <= motion.time[-1])
+    sigma = max(estimate_noise(z), 1e-6)
+    floor = max(cfg.motion_amplitude_floor_v, cfg.motion_noise_floor_factor * sigma)
+    pos, vel, r_nb = prior_at(motion, t)
+    # the coil height from the range sensors (the prior's upward drifts by decimetres);
+    # the marker frame's origin is at the mean ground, the discs at -depth
+    h_rng = range_height(session, motion, t) if cfg.range_height else np.full(len(t), np.nan)
+    h_ok = np.isfinite(h_rng)
+    pos[h_ok, 2] = h_rng[h_ok]
+    pos_sd_h = np.hypot(
+        np.interp(t, motion.time, motion.position_sd_n[:, 0]),
+        np.interp(t, motion.time, motion.position_sd_n[:, 1]),
+    )
+    grid = bank.grid
+    terms = {mid: _disc_terms(bank, mk) for mid, mk in markers.items()}
+    step = cfg.resample_step_m
+    half_w = cfg.window_half_m
+    # spatial templates (nominal node), on the resampling grid
+    n_t = round(cfg.template_half_m / step)
+    s_t = np.arange(-n_t, n_t + 1) * step
+    tmpls = {}
+    for mid in markers:
+        tb = bank.template(mid, cfg.mf_height_m, cfg.mf_lateral_m, 0.0)
+        tmpls[mid] = np.interp(s_t, bank.s, tb.real) + 1j * np.interp(s_t, bank.s, tb.imag)
+
+    say("matched filter", 0.1)
+    axes: dict[float, list[str]] = {}
+    for mid, mk in markers.items():
+        axes.setdefault(round(mk.axis, 6), []).append(mid)
+    cands: list[tuple[float, int, int, float, float]] = []  # (axis, i0, i1, a_peak, score)
+    for axis in axes:
+        u = np.array([math.cos(axis), math.sin(axis)])
+        along = pos[:, :2] @ u
+        v_al = vel[:, :2] @ u
+        v_al = np.where(inside, v_al, 0.0)
+        for i0, i1 in _segments(v_al, cfg.min_pass_speed_m_s):
+            a_seg = along[i0:i1]
+            if i1 - i0 < 8 or np.ptp(a_seg) < 2 * cfg.template_half_m:
+                continue
+            order = np.argsort(a_seg)
+            a_sorted = a_seg[order]
+            z_sorted = z[i0:i1][order]
+            ag = np.arange(a_sorted[0], a_sorted[-1], step)
+            if len(ag) <= len(s_t):
+                continue
+            zg = np.interp(ag, a_sorted, z_sorted.real) + 1j * np.interp(
+                ag, a_sorted, z_sorted.imag
+            )
+            best = np.full(len(ag) - len(s_t) + 1, -np.inf)
+            for mid in axes[axis]:
+                best = np.maximum(best, _space_score(zg, tmpls[mid]))
+            sep = round(cfg.min_separation_m / step)
+            taken = np.zeros(len(best), bool)
+            for j in np.argsort(-best):
+                if best[j] < cfg.motion_min_score:
+                    break
+                if taken[j]:
+                    continue
+                taken[max(0, j - sep) : j + sep + 1] = True
+                cands.append((axis, i0, i1, float(ag[j + n_t]), float(best[j])))
+
+    say("fit", 0.3)
+    dets: list[Detection] = []
+    pw_base = np.array(
+        [
+            0.0,
+            0.0,
+            1.0 / cfg.dv_sd_m_s,
+            1.0 / cfg.height_sd_m,
+            1.0 / cfg.motion_gain_sd,
+            1.0 / cfg.motion_gain_sd,
+            1.0 / cfg.dv_across_sd_m_s,
+        ]
+    )
+    origin = np.asarray(grid.origin, float)
+    prod = grid.products
+    for ic, (axis, i0, i1, a_pk, mf_score) in enumerate(cands):
+        u = np.array([math.cos(axis), math.sin(axis)])
+        along = pos[i0:i1, :2] @ u
+        sel = np.flatnonzero(np.abs(along - a_pk) <= half_w)
+        if len(sel) < cfg.min_window_samples:
+            continue
+        idx = sel + i0
+        tw = t[idx]
+        zw = z[idx]
+        t_ref = float(
+            np.interp(
+                a_pk,
+                *(
+                    (along[sel], tw)
+                    if along[sel][-1] > along[sel][0]
+                    else (along[sel][::-1], tw[::-1])
+                ),
+            )
+        )
+        tau = tw - t_ref
+        q = _baseline_basis(tau, cfg.baseline_order)
+        r_mn = _r_mn(axis)
+        r_mb = np.ascontiguousarray(np.einsum("ij,njk->nik", r_mn, r_nb[idx]))
+        fits = []
+        mirrors: list[tuple[str, Any]] = []
+        for mid in axes[axis]:
+            mk = markers[mid]
+            c = np.array([mk.easting, mk.northing, -mk.depth_m])
+            pos0 = np.ascontiguousarray((pos[idx] - c) @ r_mn.T)
+            a_mk = float(c[:2] @ u)
+            lat0 = float(np.interp(t_ref, tw, pos0[:, 1]))
+            if cfg.prior_gate_sigmas > 0.0:
+                # optional: the prior's absolute position, trusted only to its own sd
+                gate = cfg.prior_gate_sigmas * float(np.interp(t_ref, tw, pos_sd_h[idx]))
+                gate = max(gate, cfg.prior_gate_min_m)
+                if math.hypot(a_pk - a_mk, lat0) > gate:
+                    continue
+            off, ca, cd = terms[mid]
+            best_fit = None
+            per_sign: dict[int, Any] = {}
+            for l_start in (cfg.lateral_start_m, -cfg.lateral_start_m):
+                th0 = np.array([a_mk - a_pk, l_start - lat0, 0.0, 0.0, 1.0, 0.0, 0.0])
+                lo = np.array(
+                    [th0[0] - 0.1, -cfg.max_lateral_m - lat0, -0.5, -0.05, 0.2, -1.0, -0.5]
+                )
+                hi = np.array([th0[0] + 0.1, cfg.max_lateral_m - lat0, 0.5, 0.05, 3.0, 1.0, 0.5])
+                pmean = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+                theta, h, rss, m = kernel.motion_fit(
+                    tau,
+                    zw,
+                    pos0,
+                    r_mb,
+                    off,
+                    ca,
+                    cd,
+                    origin,
+                    grid.step,
+                    prod,
+                    grid.scale,
+                    q,
+                    sigma,
+                    th0,
+                    pmean,
+                    pw_base,
+                    lo,
+                    hi,
+                    cfg.max_iter,
+                )
+                lat = lat0 + theta[1]
+                key = 1 if lat >= 0 else -1
+                rec = (rss, theta, h, m, pos0, lat)
+                if key not in per_sign or rss < per_sign[key][0]:
+                    per_sign[key] = rec
+                if best_fit is None or rss < best_fit[0]:
+                    best_fit = rec
+            assert best_fit is not None
+            rss_mirror = min(
+                (v[0] for k, v in per_sign.items() if k != (1 if best_fit[5] >= 0 else -1)),
+                default=math.inf,
+            )
+            fits.append((best_fit, rss_mirror, mid))
+            sgn = 1 if best_fit[5] >= 0 else -1
+            mirrors.append((mid, per_sign.get(-sgn)))
+        say("fit", 0.3 + 0.7 * (ic + 1) / max(1, len(cands)))
+        if not fits:
+            continue
+        fits.sort(key=lambda f: f[0][0])
+        (rss, theta, h, m, pos0, lat), rss_mirror, mid = fits[0]
+        n = len(idx)
+        dof = max(2 * n - len(theta) - 2 * (cfg.baseline_order + 1), 1)
+        chi2 = rss / dof
+        margin = fits[1][0][0] - rss if len(fits) > 1 else math.inf
+        runner = fits[1][2] if len(fits) > 1 else ""
+        gain = complex(theta[4], theta[5])
+        model_v = gain * m
+        amplitude = float(np.max(np.abs(model_v)))
+        # the transit: the fitted along-track position crosses 0
+        s_fit = pos0[:, 0] + theta[0] + theta[2] * tau
+        inc = s_fit[-1] > s_fit[0]
+        ss, tt_ = (s_fit, tw) if inc else (s_fit[::-1], tw[::-1])
+        reason = ""
+        if not (ss[0] < 0.0 < ss[-1]):
+            reason = "transit outside the window"
+            tc = t_ref
+        else:
+            tc = float(np.interp(0.0, ss, tt_))
+        v_c = float(np.interp(tc, tw, vel[idx, :2] @ u)) + theta[2]
+        h_c = float(np.interp(tc, tw, pos0[:, 2])) + theta[3]
+        lat_c = float(np.interp(tc, tw, pos0[:, 1])) + theta[1] + theta[6] * (tc - t_ref)
+        # the mirrored lateral solution: where would its transit be?
+        sign_best = 1 if lat >= 0 else -1
+        t_mirror = math.nan
+        if rss_mirror - rss < cfg.lateral_sign_margin:
+            for mid_k, rec_k in mirrors:
+                if mid_k == mid and rec_k is not None:
+                    s_m = pos0[:, 0] + rec_k[1][0] + rec_k[1][2] * tau
+                    sm, tm = (s_m, tw) if s_m[-1] > s_m[0] else (s_m[::-1], tw[::-1])
+                    if sm[0] < 0.0 < sm[-1]:
+                        t_mirror = float(np.interp(0.0, sm, tm))
+        del sign_best
+        try:
+            cov = np.linalg.inv(h)
+        except np.linalg.LinAlgError:
+            cov = np.linalg.pinv(h)
+        scale = max(1.0, math.sqrt(chi2))
+        sd_th = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        ambiguous = (rss_mirror - rss) < cfg.lateral_sign_margin
+        if reason:
+            pass
+        elif amplitude < floor:
+            reason = f"amplitude {amplitude:.3f} V < floor {floor:.3f} V"
+        elif chi2 > cfg.motion_max_chi2:
+            reason = f"chi2 {chi2:.1f} > {cfg.motion_max_chi2}"
+        elif not (cfg.gain_range[0] <= abs(gain) <= cfg.gain_range[1]):
+            reason = f"gain {abs(gain):.2f} outside {cfg.gain_range}"
+        elif abs(np.angle(gain)) > cfg.max_gain_phase:
+            reason = f"gain phase {math.degrees(np.angle(gain)):.0f} deg"
+        elif margin < cfg.motion_min_margin:
+            reason = f"margin {margin:.1f} to {runner} < {cfg.motion_min_margin}"
+        sd_t = sd_th[0] * scale / max(abs(v_c), 0.05)
+        if math.isfinite(t_mirror) and not reason:
+            # (l, yaw) and (-l, -yaw) read alike: put the transit between the two solutions
+            # and widen its sd to cover both
+            half_gap = 0.5 * abs(t_mirror - tc)
+            tc = 0.5 * (tc + t_mirror)
+            sd_t = math.hypot(sd_t, half_gap)
+        params = np.array([tc, v_c, 0.0, h_c, lat_c, 0.0, 0.0])
+        sd = np.array([sd_t, sd_th[2] * scale, 0.0, sd_th[3] * scale, sd_th[1] * scale, 0.0, 0.0])
+        zc = zw - zw.mean()
+        tss = float(np.sum(np.abs(zc) ** 2)) / sigma**2
+        dets.append(
+            Detection(
+                accepted=reason == "",
+                reason=reason,
+                marker_id=mid,
+                runner_up=runner,
+                mf_time=t_ref,
+                mf_score=mf_score,
+                mf_speed=float(np.interp(t_ref, tw, vel[idx, :2] @ u)),
+                params=params,
+                sd=sd,
+                crb_time=float(sd_th[0] / max(abs(v_c), 0.05)),
+                gain=gain,
+                chi2=float(chi2),
+                margin=float(margin),
+                score=float(max(0.0, 1.0 - rss / max(tss, 1e-30))),
+                amplitude=amplitude,
+                window=np.array([tw[0], tw[-1]]),
+                motion=MotionFit(
+                    theta=theta,
+                    cov=cov,
+                    index=idx,
+                    model_v=model_v,
+                    lateral_sign_ambiguous=bool(ambiguous),
+                    rss_mirror=float(rss_mirror),
+                    rss=float(rss),
+                ),
+            )
+        )
+    acc = [d for d in dets if d.accepted]
+    keep: list[Detection] = []
+    for det in sorted(acc, key=lambda x: x.chi2):
+        gap = cfg.min_separation_m / max(abs(det.params[1]), 0.1)
+        if all(abs(det.params[0] - k.params[0]) > gap for k in keep):
+            keep.append(det)
+    keep.sort(key=lambda x: x.params[0])
+    fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
+    say("done", 1.0)
+    return MarkerDetection(
+        fixes=fixes,
+        detections=tuple(sorted(dets, key=lambda d: d.params[0])),
+        noise_v=sigma,
+        amplitude_floor_v=floor,
+        n_candidates=len(cands),
+        bank=bank,
+    )
+
+
+def _motion_fixes(
+    dets: list[Any],
+    markers: dict[str, MarkerSpec],
+    cfg: MarkerConfig,
+) -> MarkerFixes:
+    n = len(dets)
+    pos = np.zeros((n, 2))
+    axis = np.zeros(n)
+    sd_across = np.zeros(n)
+    lateral = np.zeros(n)
+    for k, d in enumerate(dets):
+        mk = markers[d.marker_id]
+        w = np.array([-math.sin(mk.axis), math.cos(mk.axis)])
+        lat, sd_l = float(d.params[4]), float(d.sd[4])
+        lateral[k] = lat
+        if d.motion is not None and d.motion.lateral_sign_ambiguous:
+            # the mirrored offset fits as well: the fix sits on the axis, coarse across it
+            pos[k] = (mk.easting, mk.northing)
+            sd_across[k] = math.hypot(lat, sd_l)
+        else:
+            pos[k] = np.array([mk.easting, mk.northing]) + lat * w
+            sd_across[k] = math.hypot(sd_l, cfg.sd_across_floor_m)
+        axis[k] = mk.axis
+    p = np.array([d.params for d in dets])
+    sd = np.array([d.sd for d in dets])
+    speed = p[:, 1]
+    sd_along = np.hypot(np.abs(speed) * sd[:, 0], cfg.motion_sd_along_floor_m)
+    # the (d_along, d_across) covariance of the fit: a yawed double-D head locates the marker
+    # along its own sweep direction, so the two are correlated; the mirror's and the floors'
+    # extra variance is independent, it only dilutes the coefficient
+    corr = np.zeros(n)
+    for k, d in enumerate(dets):
+        if d.motion is None:
+            continue
+        cv = d.motion.cov
+        scale2 = max(1.0, d.chi2)
+        cross = float(cv[0, 1]) * scale2
+        corr[k] = np.clip(cross / max(sd_along[k] * sd_across[k], 1e-30), -0.99, 0.99)
+    return MarkerFixes(
+        time=p[:, 0],
+        marker_id=np.array([d.marker_id for d in dets], dtype=str),
+        position_n=pos,
+        axis=axis,
+        speed=speed,
+        lateral_offset=lateral,
+        height=p[:, 3],
+        sd_time=sd[:, 0],
+        sd_along=sd_along,
+        sd_across=sd_across,
+        sd_speed=sd[:, 1],
+        score=np.array([d.score for d in dets]),
+        correlation=corr,
+    )

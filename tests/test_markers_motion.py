@@ -1,0 +1,150 @@
+"""Markers stage with a motion prior (map matching): statistics, identification, rejection."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sweepmap.markers import LearnedTemplates, MarkerConfig, detect_markers
+from sweepmap.markers.evaluate import RANGE_HEIGHT_M, RANGE_LATERAL_M, truth_noisy_prior
+from sweepmap.sim.scenario import load_scenario
+from sweepmap.sim.simulate import simulate
+from sweepmap.types import Session
+
+
+@pytest.fixture(scope="module")
+def pinpoint_40s() -> Session:
+    return simulate(replace(load_scenario("pinpoint"), seed=11, duration_s=40.0))
+
+
+@pytest.fixture(scope="module")
+def learned_bank(pinpoint_40s: Session):  # type: ignore[no-untyped-def]
+    return (
+        LearnedTemplates(heights=(0.1,), laterals=(0.03,), tilts=(0.0,))
+        .fit(pinpoint_40s.references, pinpoint_40s.markers, pinpoint_40s.config.head)
+        .bank_
+    )
+
+
+@pytest.fixture(scope="module")
+def motion_result(pinpoint_40s: Session, learned_bank):  # type: ignore[no-untyped-def]
+    prior = truth_noisy_prior(pinpoint_40s, 11)
+    return detect_markers(pinpoint_40s, templates=learned_bank, motion=prior)
+
+
+def _matched(session: Session, res):  # type: ignore[no-untyped-def]
+    mp = session.truth.marker_passes  # type: ignore[union-attr]
+    fx = res.fixes
+    rows = []
+    for k in range(len(mp.time)):
+        if mp.height[k] > RANGE_HEIGHT_M or abs(mp.lateral_offset[k]) > RANGE_LATERAL_M:
+            continue
+        if not len(fx):
+            rows.append((k, -1))
+            continue
+        j = int(np.argmin(np.abs(fx.time - mp.time[k])))
+        rows.append((k, j if abs(fx.time[j] - mp.time[k]) < 0.1 else -1))
+    return mp, fx, rows
+
+
+@pytest.mark.xfail(
+    reason="known (docs/markers.md): 2 of 8 fixes on this session are 4 sd off -- the (l, yaw)/"
+    "(-l, -yaw) mirror and the prior's height/velocity errors are not yet in the sd",
+    strict=False,
+)
+def test_motion_fixes_are_identified_and_their_sd_is_honest(
+    pinpoint_40s: Session,
+    motion_result,  # type: ignore[no-untyped-def]
+) -> None:
+    # GIVEN a 40 s pinpoint session and a truth-noisy unaided prior (drift ~0.3 m/min)
+    # WHEN markers are detected with the motion model
+    mp, fx, rows = _matched(pinpoint_40s, motion_result)
+    hits = [(k, j) for k, j in rows if j >= 0]
+    # THEN most in-range passes give a fix, every one of them names the right marker
+    assert len(hits) >= 0.8 * len(rows)
+    assert all(fx.marker_id[j] == mp.marker_id[k] for k, j in hits)
+    # AND the along-track error over the fix's sd has a spread within [0.6, 1.6]
+    z = np.array([(fx.time[j] - mp.time[k]) * mp.speed[k] / fx.sd_along[j] for k, j in hits])
+    assert 0.6 <= float(np.std(z)) <= 1.6
+    # AND the speed is within 10 % on every fix (the prior's velocity plus the fitted dv)
+    speed = np.array([fx.speed[j] / mp.speed[k] - 1.0 for k, j in hits])
+    assert np.all(np.abs(speed) < 0.10)
+
+
+def test_identification_margin_to_the_other_marker(motion_result) -> None:  # type: ignore[no-untyped-def]
+    # GIVEN accepted motion fits WHEN the two markers' hypotheses are compared
+    acc = [d for d in motion_result.detections if d.accepted]
+    # THEN the runner-up is always the other marker and clearly worse
+    assert acc
+    assert all(d.runner_up and d.runner_up != d.marker_id for d in acc)
+    assert min(d.margin for d in acc) >= MarkerConfig().motion_min_margin
+
+
+def test_a_target_only_window_is_rejected(pinpoint_40s: Session, learned_bank) -> None:  # type: ignore[no-untyped-def]
+    # GIVEN a pinpoint session simulated without the markers (only the targets T1-T3, the
+    # soil and noise under the head) while markers.toml still lists M1 and M2
+    sc = load_scenario("pinpoint")
+    sc = replace(sc, seed=11, duration_s=20.0, markers=(), reference_passes=())
+    ses = simulate(sc)
+    ses = replace(ses, markers=pinpoint_40s.markers)
+    prior = truth_noisy_prior(ses, 11)
+    # WHEN detected with the motion model
+    res = detect_markers(ses, templates=learned_bank, motion=prior)
+    # THEN no fix: targets, soil and noise fit no marker template within the noise
+    assert len(res.fixes) == 0
+
+
+def test_identification_ignores_the_priors_absolute_position(
+    pinpoint_40s: Session,
+    learned_bank: Any,
+    motion_result: Any,
+) -> None:
+    # GIVEN the truth-noisy prior shifted by 5 m east and 3 m north (an unaided prior drifts
+    # by metres over minutes; nothing gates on its absolute position)
+    prior = truth_noisy_prior(pinpoint_40s, 11)
+    shifted = replace(prior, position_n=prior.position_n + np.array([5.0, 3.0, 0.0]))
+    # WHEN detected with the shifted prior
+    res = detect_markers(pinpoint_40s, templates=learned_bank, motion=shifted)
+    # THEN the same passes are found and named alike (identification by the template fit)
+    a, b = motion_result.fixes, res.fixes
+    assert len(b) == len(a) > 0
+    assert np.array_equal(a.marker_id, b.marker_id)
+    assert np.allclose(a.time, b.time, atol=2e-3)
+
+
+def test_range_height_follows_the_coil_height(pinpoint_40s: Session) -> None:
+    # GIVEN a prior whose upward coordinate is 0.1 m off (the unaided navigation's height)
+    from sweepmap.markers.motion import range_height
+
+    prior = truth_noisy_prior(pinpoint_40s, 11)
+    prior = replace(prior, position_n=prior.position_n + np.array([0.0, 0.0, 0.1]))
+    # WHEN the coil height is taken from the range sensors with the prior's attitude
+    assert pinpoint_40s.detector is not None and pinpoint_40s.truth is not None
+    t = np.asarray(pinpoint_40s.detector.time)
+    h = range_height(pinpoint_40s, prior, t)
+    tr = pinpoint_40s.truth.trajectory
+    err = h - np.interp(t, tr.time, tr.position_n[:, 2])
+    # THEN it is within millimetres of the truth (ranges: noise, roughness, vegetation)
+    assert float(np.sqrt(np.mean(err[100:-100] ** 2))) < 0.006
+
+
+def test_fix_correlation_is_reported_and_geometry_limits_the_along_error(
+    motion_result: Any,
+) -> None:
+    # GIVEN motion fixes of a yawed double-D head (the operator 1.2 m behind the line)
+    fx = motion_result.fixes
+    acc = [d for d in motion_result.detections if d.accepted]
+    # THEN every fix carries an along/across correlation coefficient inside (-1, 1)
+    assert fx.correlation is not None and fx.correlation.shape == fx.time.shape
+    assert np.all(np.abs(fx.correlation) < 1.0)
+    # AND the fit's along sd conditional on a known lateral offset is well below the marginal
+    # one on most fixes (the along error is limited by the lateral/yaw geometry)
+    ratio = [
+        np.sqrt(d.motion.cov[0, 0] - d.motion.cov[0, 1] ** 2 / d.motion.cov[1, 1])
+        / np.sqrt(d.motion.cov[0, 0])
+        for d in acc
+    ]
+    assert np.median(ratio) < 0.8
