@@ -308,11 +308,102 @@ def acceptance_prints() -> str:
     return "\n".join(lines)
 
 
+def bench_markers(seeds: int, duration_s: float) -> dict:
+    """Issue 5: the markers stage against truth, with the pipeline's prior (unaided
+    navigation), on the pinpoint preset; and the 260 mm head with learned vs physics
+    templates."""
+    from sweepmap.markers.evaluate import benchmark_markers
+
+    main = benchmark_markers(list(range(1, seeds + 1)), duration_s=duration_s, prior="navigation")
+    head = benchmark_markers(
+        list(range(1, max(3, seeds // 4) + 1)),
+        duration_s=duration_s,
+        head_diameter_m=0.26,
+        prior="navigation",
+    )
+    return {"main": main, "head260": head}
+
+
+def bench_navigation(seeds: int) -> dict:
+    """Issue 4: real marker fixes in the loop and pyins beside (side_by_side.py), and the
+    navigation's own figures with truth-derived fixes (navigation_bench.py)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from navigation_bench import benchmark_navigation, device_calibration
+    from side_by_side import side_by_side
+
+    real = side_by_side(list(range(1, seeds + 1)), device_calibration())
+    own = benchmark_navigation(seeds)
+    return {"real": real, "truth_fixes": own}
+
+
+def _mm(x: float) -> str:
+    return f"{x * 1e3:.1f} mm"
+
+
+def _markers_rows(m: dict) -> str:
+    a = m["main"]["physics"]
+    h = m["head260"]
+    lines = [
+        f"| recall of in-range marker passes ({m['main']['duration_s']:.0f} s x "
+        f"{len(m['main']['seeds'])} seeds, prior = unaided navigation) | {a['recall'] * 100:.1f} % | >= 99.5 % |",
+        f"| correct identification | {a['identification'] * 100:.1f} % | >= 99.5 % |",
+        f"| false fixes per 10 min | {a['false_per_10min']:.1f} | <= 1 |",
+        f"| along-track RMSE of the transit (time error x speed) | {_mm(a['along_rmse_m'])} (bias {_mm(a['along_bias_m'])}) | <= 3 mm |",
+        f"| Cramer-Rao bound of the transit under the measured noise (RMS), marginal / given the lateral offset | {_mm(a['crb_along_m'])} / {_mm(a.get('crb_along_conditional_m', float('nan')))} | reported |",
+        f"| RMSE / CRB (marginal) | {a['rmse_over_crb']:.2f} | <= 1.5 |",
+        f"| speed error, RMS | {a['speed_rms_rel'] * 100:.1f} % | <= 3 % |",
+        f"| detection time per 10 min of session (in the benchmark process, machine shared) | {a['detect_seconds_per_10min']:.2f} s | <= 1 s |",
+    ]
+    for kind in ("physics", "learned"):
+        if kind in h:
+            r = h[kind]
+            lines.append(
+                f"| 260 mm head (session.toml says 280 mm), {kind} templates, {len(h['seeds'])} seeds | "
+                f"recall {r['recall'] * 100:.1f} %, along RMSE {_mm(r['along_rmse_m'])}, "
+                f"RMSE/CRB {r['rmse_over_crb']:.2f}, speed {r['speed_rms_rel'] * 100:.1f} % | item 2 on the learned templates |"
+            )
+    return "\n".join(lines)
+
+
+def _navigation_rows(n: dict) -> str:
+    r = n["real"]
+    t = n["truth_fixes"]
+    p, a = t["pinpoint"], t["area_scan"]
+    fi, c, f = t["free_inertial"], t["cost"], t["faults"]
+    med = r["median"]
+    lines = [
+        f"| **pinpoint, fixes from the marker stage**, {len(r['seeds'])} seeds: smoothed horizontal RMSE | **{_mm(r['horizontal_rmse_m'])}** | <= 10 mm |",
+        f"| the same: along-track RMSE / 95th percentile horizontal / vertical RMSE | {_mm(r['along_rmse_m'])} / {_mm(r['horizontal_p95_m'])} / {_mm(r['vertical_rmse_m'])} | <= 5 / 20 / 5 mm |",
+        f"| the same: NEES in the 95 % chi2(3) band, filtered / smoothed | {r['nees_in_band_filtered'] * 100:.1f} % / {r['nees_in_band_smoothed'] * 100:.1f} % | >= 90 % |",
+        f"| side by side, same IMU data and the same marker fixes: horizontal RMSE after the first fix, median over seeds | sweepmap smoothed {_mm(med['sweepmap_rmse_m'])}, sweepmap filter {_mm(med['sweepmap_filter_rmse_m'])}, pyins filter {_mm(med['pyins_rmse_m'])} | reported |",
+        f"| the same: microseconds per IMU sample, median over seeds (sweepmap: filter + smoother; pyins: its filter) | sweepmap {med['sweepmap_us']:.1f} us, pyins {med['pyins_us']:.0f} us (ratio {med['pyins_us'] / med['sweepmap_us']:.0f}) | <= 20 us |",
+        f"| pinpoint, truth-derived fixes (2 mm along, 20 mm across), {p['seeds']} seeds: horizontal / along / p95 / vertical | {_mm(p['horizontal_rmse_m'])} / {_mm(p['along_rmse_m'])} / {_mm(p['horizontal_p95_m'])} / {_mm(p['vertical_rmse_m'])} | the filter's own limit |",
+        f"| the same: NEES in band filtered / smoothed | {p['nees_in_band_filtered'] * 100:.1f} % / {p['nees_in_band_smoothed'] * 100:.1f} % | >= 90 % |",
+        "| the same: mean NIS per source | " + ", ".join(f"{k} {v:.2f}" for k, v in p["nis_mean_per_source"].items()) + " | ~1 |",
+        f"| area-scan, truth-derived fixes, {a['seeds']} seeds: smoothed horizontal RMSE | **{_mm(a['horizontal_rmse_m'])}** | <= 20 mm |",
+        f"| free inertial after calibration (no aiding after the 5 s static), median (max) drift at 10 / 30 / 90 s | {fi['drift_10s_median_m']:.2f} ({fi['drift_10s_max_m']:.2f}) / {fi['drift_30s_median_m']:.1f} ({fi['drift_30s_max_m']:.1f}) / {fi['drift_90s_median_m']:.0f} ({fi['drift_90s_max_m']:.0f}) m | reported (thesis: up to 1 m at 90 s) |",
+    ]
+    for k, v in c.items():
+        lines.append(
+            f"| cost of `navigate` (filter + smoother), {k} log, one thread, median of 3 (min-max) | "
+            f"{v['us_per_sample_median']:.1f} us per IMU sample ({v['us_per_sample_min']:.1f}-{v['us_per_sample_max']:.1f}), peak RSS {v['peak_rss_mb']:.0f} MB (inputs {v['peak_rss_input_mb']:.0f} MB) | <= 20 us, linear |"
+        )
+    lines.append(
+        f"| fault: a fix 0.5 m off | rejected: {f['bad_fix_rejected']} (test ratio {f['bad_fix_test_ratio']:.0f}) | rejected, logged |"
+    )
+    lines.append(
+        f"| fault: 10 s without fixes, smoothed / filtered | within 3 sigma {f['gap_smoothed_fraction_within_3sigma'] * 100:.0f} % / {f['gap_filtered_fraction_within_3sigma'] * 100:.0f} % (max abs z {f['gap_smoothed_max_abs_z']:.1f} / {f['gap_filtered_max_abs_z']:.1f}); filtered sd {_mm(f['gap_filtered_sd_before_m'])} -> {_mm(f['gap_filtered_max_sd_m'])} | graceful |"
+    )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="BENCHMARKS.md")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seeds", type=int, default=100)
+    parser.add_argument("--mc-seeds", type=int, default=20)
+    parser.add_argument("--marker-duration", type=float, default=120.0)
     args = parser.parse_args()
     print("benchmark: simulate a 10-minute pinpoint session with 20 targets ...", flush=True)
     sim = bench_simulator(args.repeats)
@@ -326,6 +417,12 @@ def main() -> None:
     print(f"benchmark: {args.seeds} simulated calibrations against truth ...", flush=True)
     cons = bench_consistency(args.seeds)
     print(json.dumps(cons, indent=2))
+    print(f"benchmark: markers over {args.mc_seeds} seeds ...", flush=True)
+    mk = bench_markers(args.mc_seeds, args.marker_duration)
+    print(json.dumps(mk, indent=2, default=float))
+    print(f"benchmark: navigation over {args.mc_seeds} seeds (and pyins) ...", flush=True)
+    nav = bench_navigation(args.mc_seeds)
+    print(json.dumps(nav, indent=2, default=float))
     verdict = "meets" if sim["median_s"] <= 30.0 else "MISSES"
     text = f"""# Benchmarks
 
@@ -363,6 +460,30 @@ around the call (scenario loading and Python start-up excluded; writing the file
 | Thin-Shell fit of the same 36 positions | {kern["thin-shell"] * 1e3:.1f} ms ({kern["thin-shell_iter"]} sweeps from the ellipsoid start) | reported |
 {_xsens_rows(xs)}
 {_consistency_rows(cons)}
+
+## Markers (issue 5)
+
+How: `sweepmap.markers.evaluate.benchmark_markers` simulates `pinpoint` sessions (targets and
+soil), runs the pipeline's unaided navigation as the motion prior and `detect_markers`, and
+matches the fixes to `truth/marker_passes` (in range: height <= 105 mm, |lateral| <= 90 mm;
+a fix matches within 0.1 s). Physics templates unless stated.
+
+| figure | value | goal |
+|---|---|---|
+{_markers_rows(mk)}
+
+## Navigation (issue 4)
+
+How: `benchmarks/side_by_side.py` simulates `pinpoint` sessions of the calibrated device
+(`calibration` preset, same `device_seed`), runs `sweepmap.pipeline.markers_and_navigation`
+(the real marker stage in the loop) and pyins (`python-ins` 1.0.1, its feedback filter) on the
+same calibrated IMU samples with the same fixes and noise figures; errors of the coil centre
+after the 5 s static. `benchmarks/navigation_bench.py` gives the filter's own figures with
+fixes made from truth with realistic noise, area-scan, free-inertial drift, cost and faults.
+
+| figure | value | goal |
+|---|---|---|
+{_navigation_rows(nav)}
 """
     print("benchmark: figures printed by the acceptance tests ...", flush=True)
     text += (

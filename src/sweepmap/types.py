@@ -300,7 +300,8 @@ class MarkerFixes:
     height : (N,) float, m
         Fitted (or range-measured) coil-centre height above the marker; NaN when unknown.
     sd_time, sd_along, sd_across, sd_speed : (N,) float, s, m, m, m/s
-        1-sigma uncertainties.
+        1-sigma uncertainties; ``sd_along`` is that of the position at ``time`` and already
+        holds the transit time's uncertainty (``sd_time`` is for information).
     score : (N,) float
         Match score of the identification, 0-1.
     correlation : (N,) float or None
@@ -308,6 +309,8 @@ class MarkerFixes:
         double-D head locates a marker precisely along its own sweep direction, not along
         the marker axis, so the two errors of a fix are correlated; the 2 x 2 covariance in
         (along, across) is ``[[sa^2, c sa sc], [c sa sc, sc^2]]``.
+    sd_height : (N,) float, m, or None
+        1-sigma of ``height`` (None: not given; the navigation then assumes its own).
     """
 
     time: FloatArray
@@ -323,6 +326,7 @@ class MarkerFixes:
     sd_speed: FloatArray
     score: FloatArray
     correlation: FloatArray | None = None
+    sd_height: FloatArray | None = None
 
     def __len__(self) -> int:
         return len(self.time)

@@ -25,6 +25,7 @@ This module never imports :mod:`sweepmap.navigation`; it takes the container onl
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,10 +33,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import fftconvolve
 
 from sweepmap import rotations
 from sweepmap.markers import kernel
+from sweepmap.markers.geometry import fixes_on_sweep_lines
 from sweepmap.types import MarkerFixes, MarkerSpec, NavTrajectory, Session
 
 if TYPE_CHECKING:
@@ -56,6 +57,7 @@ MOTION_PARAM_NAMES = (
     "gain_im",
     "dv_across",
 )
+N_PARAMS = len(MOTION_PARAM_NAMES)
 
 
 @dataclass(frozen=True)
@@ -155,7 +157,7 @@ def _running_median(t: FloatArray, x: FloatArray, width_s: float) -> FloatArray:
     """Median of ``x`` over ``|t' - t| <= width_s / 2`` at every sample (``t`` sorted)."""
     lo = np.searchsorted(t, t - 0.5 * width_s, side="left")
     hi = np.searchsorted(t, t + 0.5 * width_s, side="right")
-    return np.array([np.median(x[a:b]) for a, b in zip(lo, hi, strict=True)])
+    return np.asarray(kernel.window_medians(np.ascontiguousarray(x, dtype=float), lo, hi))
 
 
 def _r_mn(axis: float) -> FloatArray:
@@ -172,31 +174,193 @@ def _segments(v_along: FloatArray, v_min: float) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True) if lab[a] != 0]
 
 
-def _space_score(zg: ComplexArray, tmpl: ComplexArray) -> FloatArray:
-    """Normalised real correlation of a signal on a distance grid with a template (both with
-    a local linear baseline removed); ``len(zg) - len(tmpl) + 1`` values ('valid')."""
-    w = len(tmpl)
+def _space_kernels(tmpls: list[ComplexArray]) -> tuple[FloatArray, list[ComplexArray]]:
+    """The template side of :func:`_space_best`, once per marker: the reversed unit ramp and
+    each template with its local linear baseline removed, normalised, conjugated and
+    reversed (so that a convolution is the correlation)."""
+    w = len(tmpls[0])
     x = np.arange(w) - (w - 1) / 2.0
     ramp = x / np.sqrt(np.sum(x**2))
-    tt = tmpl - tmpl.mean()
-    tt = tt - ramp * np.sum(ramp * tt)
-    tn = tt / max(np.linalg.norm(tt), 1e-30)
+    kernels = []
+    for tmpl in tmpls:
+        tt = tmpl - tmpl.mean()
+        tt = tt - ramp * np.sum(ramp * tt)
+        tn = tt / max(np.linalg.norm(tt), 1e-30)
+        kernels.append(np.ascontiguousarray(np.conj(tn)[::-1]))
+    return np.ascontiguousarray(ramp[::-1]), kernels
+
+
+def _space_best(zg: ComplexArray, ramp_rev: FloatArray, kernels: list[ComplexArray]) -> FloatArray:
+    """Best over the templates of the normalised real correlation of a signal on a distance
+    grid with a template (both with a local linear baseline removed); ``len(zg) - w + 1``
+    values ('valid'). The signal's windowed energy is computed once for all templates; the
+    correlations are direct (81-tap kernels on a few hundred points: faster than FFTs)."""
+    w = len(ramp_rev)
     c1 = np.concatenate([[0.0], np.cumsum(np.abs(zg) ** 2)])
     cz = np.concatenate([[0.0], np.cumsum(zg)])
     sum2 = c1[w:] - c1[:-w]
     sum1 = cz[w:] - cz[:-w]
-    proj = fftconvolve(zg, ramp[::-1], mode="valid")
+    proj = np.convolve(zg, ramp_rev, mode="valid")
     energy = np.maximum(sum2 - np.abs(sum1) ** 2 / w - np.abs(proj) ** 2, 1e-30)
-    corr = fftconvolve(zg, np.conj(tn)[::-1], mode="valid")
-    return np.asarray(corr.real / np.sqrt(energy), float)
+    norm = np.sqrt(energy)
+    best = np.full(len(energy), -np.inf)
+    for kern in kernels:
+        best = np.maximum(best, np.convolve(zg, kern, mode="valid").real / norm)
+    return best
 
 
-def _baseline_basis(tau: FloatArray, order: int) -> FloatArray:
-    span = max(float(np.max(np.abs(tau))), 1e-9)
-    x = tau / span
-    a = np.column_stack([x**k for k in range(order + 1)])
-    q, _ = np.linalg.qr(a)
-    return np.ascontiguousarray(q)
+@dataclass(frozen=True)
+class _Window:
+    """One candidate's fit window: ``cand`` its index, ``idx`` the detector samples within
+    ``window_half_m`` of the peak, ``t_ref`` the time the prior passes the peak."""
+
+    cand: int
+    axis: float
+    idx: NDArray[np.int64]
+    t_ref: float
+    a_peak: float
+
+
+def _candidate_windows(
+    cands: list[tuple[float, int, int, float, float]],
+    along_ax: dict[float, FloatArray],
+    t: FloatArray,
+    cfg: MarkerConfig,
+) -> dict[float, list[_Window]]:
+    """The fit windows of the candidates, grouped by marker axis (candidates with fewer than
+    ``min_window_samples`` samples are dropped)."""
+    out: dict[float, list[_Window]] = {}
+    for ic, (axis, i0, i1, a_pk, _score) in enumerate(cands):
+        along = along_ax[axis][i0:i1]
+        sel = np.flatnonzero(np.abs(along - a_pk) <= cfg.window_half_m)
+        if len(sel) < cfg.min_window_samples:
+            continue
+        idx = sel + i0
+        tw = t[idx]
+        a_w = along[sel]
+        if a_w[-1] > a_w[0]:
+            t_ref = float(np.interp(a_pk, a_w, tw))
+        else:
+            t_ref = float(np.interp(a_pk, a_w[::-1], tw[::-1]))
+        out.setdefault(axis, []).append(_Window(ic, axis, idx, t_ref, a_pk))
+    return out
+
+
+def _fit_axis(
+    axis: float,
+    wins: list[_Window],
+    mids: list[str],
+    markers: dict[str, MarkerSpec],
+    terms: dict[str, tuple[FloatArray, ComplexArray, ComplexArray]],
+    t: FloatArray,
+    z: ComplexArray,
+    pos: FloatArray,
+    r_nb: FloatArray,
+    pos_sd_h: FloatArray,
+    grid: Any,
+    sigma: float,
+    cfg: MarkerConfig,
+    l_starts: tuple[float, ...],
+    pmean: FloatArray,
+    pw: FloatArray,
+) -> list[tuple[_Window, list[tuple[str, Any, float, Any]], FloatArray]]:
+    """Fit every marker hypothesis on ``axis`` from every lateral start in every window, in
+    one compiled call (:func:`sweepmap.markers.kernel.motion_fit_batch`).
+
+    Returns, per window, ``(window, hypotheses, tau)`` with ``hypotheses`` a list of
+    ``(marker id, [(rss, theta, H, m) per lateral start], lat0, pos0)`` in the order of
+    ``mids`` (gated-out hypotheses omitted), ``lat0`` the prior's lateral offset at
+    ``t_ref`` and ``pos0`` (n, 3) its coil positions in that marker's frame.
+    """
+    n_w, n_m, n_s = len(wins), len(mids), len(l_starts)
+    lens = np.array([len(w.idx) for w in wins], dtype=np.int64)
+    win_ptr = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+    idx_all = np.concatenate([w.idx for w in wins])
+    t_ref = np.array([w.t_ref for w in wins])
+    tau_all = t[idx_all] - np.repeat(t_ref, lens)
+    z_all = np.ascontiguousarray(z[idx_all])
+    r_mn = _r_mn(axis)
+    rot_all = np.ascontiguousarray(np.einsum("ij,njk->nik", r_mn, r_nb[idx_all]))
+    u = np.array([math.cos(axis), math.sin(axis)])
+    pos_w = pos[idx_all]
+    pos0_all = np.empty((n_m, len(idx_all), 3))
+    a_mk = np.empty(n_m)
+    for j, mid in enumerate(mids):
+        mk = markers[mid]
+        c = np.array([mk.easting, mk.northing, -mk.depth_m])
+        pos0_all[j] = (pos_w - c) @ r_mn.T
+        a_mk[j] = float(c[:2] @ u)
+    # starts and bounds, relative to the prior's lateral offset at the peak
+    lat0 = np.empty((n_w, n_m))
+    active = np.ones((n_w, n_m), dtype=np.bool_)
+    for w, win in enumerate(wins):
+        a, e = win_ptr[w], win_ptr[w + 1]
+        tw = t[win.idx]
+        for j in range(n_m):
+            lat0[w, j] = float(np.interp(win.t_ref, tw, pos0_all[j, a:e, 1]))
+            if cfg.prior_gate_sigmas > 0.0:
+                # optional: the prior's absolute position, trusted only to its own sd
+                gate = cfg.prior_gate_sigmas * float(np.interp(win.t_ref, tw, pos_sd_h[win.idx]))
+                gate = max(gate, cfg.prior_gate_min_m)
+                active[w, j] = math.hypot(win.a_peak - a_mk[j], lat0[w, j]) <= gate
+    a_pk = np.array([w.a_peak for w in wins])
+    d_al = a_mk[None, :] - a_pk[:, None]  # (W, M)
+    theta0 = np.zeros((n_w, n_m, n_s, N_PARAMS))
+    theta0[..., 0] = d_al[:, :, None]
+    theta0[..., 1] = np.array(l_starts)[None, None, :] - lat0[:, :, None]
+    theta0[..., 4] = 1.0
+    lo = np.empty_like(theta0)
+    hi = np.empty_like(theta0)
+    lo[..., 0] = theta0[..., 0] - 0.1
+    hi[..., 0] = theta0[..., 0] + 0.1
+    lo[..., 1] = (-cfg.max_lateral_m - lat0)[:, :, None]
+    hi[..., 1] = (cfg.max_lateral_m - lat0)[:, :, None]
+    lo[..., 2:] = np.array([-0.5, -0.05, 0.2, -1.0, -0.5])
+    hi[..., 2:] = np.array([0.5, 0.05, 3.0, 1.0, 0.5])
+    disc = [terms[mid] for mid in mids]
+    disc_ptr = np.concatenate([[0], np.cumsum([len(d[0]) for d in disc])]).astype(np.int64)
+    theta, h, rss, m = kernel.motion_fit_batch(
+        win_ptr,
+        tau_all,
+        z_all,
+        rot_all,
+        pos0_all,
+        active,
+        disc_ptr,
+        np.concatenate([d[0] for d in disc]).astype(float),
+        np.concatenate([d[1] for d in disc]).astype(complex),
+        np.concatenate([d[2] for d in disc]).astype(complex),
+        np.asarray(grid.origin, float),
+        grid.step,
+        grid.products,
+        grid.scale,
+        cfg.baseline_order,
+        sigma,
+        theta0,
+        pmean,
+        pw,
+        lo,
+        hi,
+        cfg.max_iter,
+    )
+    out = []
+    for w, win in enumerate(wins):
+        a, e = win_ptr[w], win_ptr[w + 1]
+        hyps = [
+            (
+                mid,
+                [
+                    (float(rss[w, j, s]), theta[w, j, s], h[w, j, s], m[j, s, a:e])
+                    for s in range(n_s)
+                ],
+                float(lat0[w, j]),
+                pos0_all[j, a:e],
+            )
+            for j, mid in enumerate(mids)
+            if active[w, j]
+        ]
+        out.append((win, hyps, tau_all[a:e]))
+    return out
 
 
 def detect_with_motion(
@@ -246,7 +410,6 @@ def _detect_once(
     grid = bank.grid
     terms = {mid: _disc_terms(bank, mk) for mid, mk in markers.items()}
     step = cfg.resample_step_m
-    half_w = cfg.window_half_m
     # spatial templates (nominal node), on the resampling grid
     n_t = round(cfg.template_half_m / step)
     s_t = np.arange(-n_t, n_t + 1) * step
@@ -260,11 +423,15 @@ def _detect_once(
     for mid, mk in markers.items():
         axes.setdefault(round(mk.axis, 6), []).append(mid)
     cands: list[tuple[float, int, int, float, float]] = []  # (axis, i0, i1, a_peak, score)
+    along_ax: dict[float, FloatArray] = {}
+    v_ax: dict[float, FloatArray] = {}
+    ramp_rev, kernels = _space_kernels([tmpls[mid] for mid in markers])
+    kern = dict(zip(markers, kernels, strict=True))
     for axis in axes:
         u = np.array([math.cos(axis), math.sin(axis)])
-        along = pos[:, :2] @ u
-        v_al = vel[:, :2] @ u
-        v_al = np.where(inside, v_al, 0.0)
+        along = along_ax[axis] = pos[:, :2] @ u
+        v_ax[axis] = vel[:, :2] @ u
+        v_al = np.where(inside, v_ax[axis], 0.0)
         for i0, i1 in _segments(v_al, cfg.min_pass_speed_m_s):
             a_seg = along[i0:i1]
             if i1 - i0 < 8 or np.ptp(a_seg) < 2 * cfg.template_half_m:
@@ -278,9 +445,7 @@ def _detect_once(
             zg = np.interp(ag, a_sorted, z_sorted.real) + 1j * np.interp(
                 ag, a_sorted, z_sorted.imag
             )
-            best = np.full(len(ag) - len(s_t) + 1, -np.inf)
-            for mid in axes[axis]:
-                best = np.maximum(best, _space_score(zg, tmpls[mid]))
+            best = _space_best(zg, ramp_rev, [kern[mid] for mid in axes[axis]])
             sep = round(cfg.min_separation_m / step)
             taken = np.zeros(len(best), bool)
             for j in np.argsort(-best):
@@ -292,7 +457,7 @@ def _detect_once(
                 cands.append((axis, i0, i1, float(ag[j + n_t]), float(best[j])))
 
     say("fit", 0.3)
-    dets: list[Detection] = []
+    wins = _candidate_windows(cands, along_ax, t, cfg)
     pw_base = np.array(
         [
             0.0,
@@ -304,92 +469,58 @@ def _detect_once(
             1.0 / cfg.dv_across_sd_m_s,
         ]
     )
-    origin = np.asarray(grid.origin, float)
-    prod = grid.products
-    for ic, (axis, i0, i1, a_pk, mf_score) in enumerate(cands):
-        u = np.array([math.cos(axis), math.sin(axis)])
-        along = pos[i0:i1, :2] @ u
-        sel = np.flatnonzero(np.abs(along - a_pk) <= half_w)
-        if len(sel) < cfg.min_window_samples:
-            continue
-        idx = sel + i0
-        tw = t[idx]
-        zw = z[idx]
-        t_ref = float(
-            np.interp(
-                a_pk,
-                *(
-                    (along[sel], tw)
-                    if along[sel][-1] > along[sel][0]
-                    else (along[sel][::-1], tw[::-1])
-                ),
+    pmean = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    l_starts = (cfg.lateral_start_m, -cfg.lateral_start_m)
+    fitted: list[tuple[_Window, list[tuple[str, Any, float, Any]], FloatArray]] = []
+    for axis, ws in wins.items():
+        fitted.extend(
+            _fit_axis(
+                axis,
+                ws,
+                axes[axis],
+                markers,
+                terms,
+                t,
+                z,
+                pos,
+                r_nb,
+                pos_sd_h,
+                grid,
+                sigma,
+                cfg,
+                l_starts,
+                pmean,
+                pw_base,
             )
         )
-        tau = tw - t_ref
-        q = _baseline_basis(tau, cfg.baseline_order)
-        r_mn = _r_mn(axis)
-        r_mb = np.ascontiguousarray(np.einsum("ij,njk->nik", r_mn, r_nb[idx]))
+    fitted.sort(key=lambda f: f[0].cand)
+    dets: list[Detection] = []
+    for ic, (win, hyps, tau) in enumerate(fitted):
+        say("fit", 0.3 + 0.7 * (ic + 1) / max(1, len(fitted)))
+        axis, idx, t_ref = win.axis, win.idx, win.t_ref
+        mf_score = cands[win.cand][4]
+        tw = t[idx]
+        zw = z[idx]
+        v_w = v_ax[axis][idx]
         fits = []
         mirrors: list[tuple[str, Any]] = []
-        for mid in axes[axis]:
-            mk = markers[mid]
-            c = np.array([mk.easting, mk.northing, -mk.depth_m])
-            pos0 = np.ascontiguousarray((pos[idx] - c) @ r_mn.T)
-            a_mk = float(c[:2] @ u)
-            lat0 = float(np.interp(t_ref, tw, pos0[:, 1]))
-            if cfg.prior_gate_sigmas > 0.0:
-                # optional: the prior's absolute position, trusted only to its own sd
-                gate = cfg.prior_gate_sigmas * float(np.interp(t_ref, tw, pos_sd_h[idx]))
-                gate = max(gate, cfg.prior_gate_min_m)
-                if math.hypot(a_pk - a_mk, lat0) > gate:
-                    continue
-            off, ca, cd = terms[mid]
+        for mid, recs, lat0, pos0 in hyps:
+            # recs: (rss, theta, h, m) per lateral start, in the order of ``l_starts``
             best_fit = None
             per_sign: dict[int, Any] = {}
-            for l_start in (cfg.lateral_start_m, -cfg.lateral_start_m):
-                th0 = np.array([a_mk - a_pk, l_start - lat0, 0.0, 0.0, 1.0, 0.0, 0.0])
-                lo = np.array(
-                    [th0[0] - 0.1, -cfg.max_lateral_m - lat0, -0.5, -0.05, 0.2, -1.0, -0.5]
-                )
-                hi = np.array([th0[0] + 0.1, cfg.max_lateral_m - lat0, 0.5, 0.05, 3.0, 1.0, 0.5])
-                pmean = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
-                theta, h, rss, m = kernel.motion_fit(
-                    tau,
-                    zw,
-                    pos0,
-                    r_mb,
-                    off,
-                    ca,
-                    cd,
-                    origin,
-                    grid.step,
-                    prod,
-                    grid.scale,
-                    q,
-                    sigma,
-                    th0,
-                    pmean,
-                    pw_base,
-                    lo,
-                    hi,
-                    cfg.max_iter,
-                )
-                lat = lat0 + theta[1]
+            for rss_k, theta_k, h_k, m_k in recs:
+                lat = lat0 + theta_k[1]
                 key = 1 if lat >= 0 else -1
-                rec = (rss, theta, h, m, pos0, lat)
-                if key not in per_sign or rss < per_sign[key][0]:
+                rec = (rss_k, theta_k, h_k, m_k, pos0, lat)
+                if key not in per_sign or rss_k < per_sign[key][0]:
                     per_sign[key] = rec
-                if best_fit is None or rss < best_fit[0]:
+                if best_fit is None or rss_k < best_fit[0]:
                     best_fit = rec
             assert best_fit is not None
-            rss_mirror = min(
-                (v[0] for k, v in per_sign.items() if k != (1 if best_fit[5] >= 0 else -1)),
-                default=math.inf,
-            )
-            fits.append((best_fit, rss_mirror, mid))
             sgn = 1 if best_fit[5] >= 0 else -1
+            rss_mirror = min((v[0] for k, v in per_sign.items() if k != sgn), default=math.inf)
+            fits.append((best_fit, rss_mirror, mid))
             mirrors.append((mid, per_sign.get(-sgn)))
-        say("fit", 0.3 + 0.7 * (ic + 1) / max(1, len(cands)))
         if not fits:
             continue
         fits.sort(key=lambda f: f[0][0])
@@ -412,11 +543,10 @@ def _detect_once(
             tc = t_ref
         else:
             tc = float(np.interp(0.0, ss, tt_))
-        v_c = float(np.interp(tc, tw, vel[idx, :2] @ u)) + theta[2]
+        v_c = float(np.interp(tc, tw, v_w)) + theta[2]
         h_c = float(np.interp(tc, tw, pos0[:, 2])) + theta[3]
         lat_c = float(np.interp(tc, tw, pos0[:, 1])) + theta[1] + theta[6] * (tc - t_ref)
         # the mirrored lateral solution: where would its transit be?
-        sign_best = 1 if lat >= 0 else -1
         t_mirror = math.nan
         if rss_mirror - rss < cfg.lateral_sign_margin:
             for mid_k, rec_k in mirrors:
@@ -425,7 +555,6 @@ def _detect_once(
                     sm, tm = (s_m, tw) if s_m[-1] > s_m[0] else (s_m[::-1], tw[::-1])
                     if sm[0] < 0.0 < sm[-1]:
                         t_mirror = float(np.interp(0.0, sm, tm))
-        del sign_best
         try:
             cov = np.linalg.inv(h)
         except np.linalg.LinAlgError:
@@ -464,7 +593,7 @@ def _detect_once(
                 runner_up=runner,
                 mf_time=t_ref,
                 mf_score=mf_score,
-                mf_speed=float(np.interp(t_ref, tw, vel[idx, :2] @ u)),
+                mf_speed=float(np.interp(t_ref, tw, v_w)),
                 params=params,
                 sd=sd,
                 crb_time=float(sd_th[0] / max(abs(v_c), 0.05)),
@@ -486,13 +615,10 @@ def _detect_once(
             )
         )
     acc = [d for d in dets if d.accepted]
-    keep: list[Detection] = []
-    for det in sorted(acc, key=lambda x: x.chi2):
-        gap = cfg.min_separation_m / max(abs(det.params[1]), 0.1)
-        if all(abs(det.params[0] - k.params[0]) > gap for k in keep):
-            keep.append(det)
-    keep.sort(key=lambda x: x.params[0])
+    keep = _dedupe(acc, cfg.min_separation_m)
     fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
+    # each imprint pins the coil centre to a line along the head's x axis (geometry.py)
+    fixes = fixes_on_sweep_lines(fixes, motion, tuple(markers.values()))
     say("done", 1.0)
     return MarkerDetection(
         fixes=fixes,
@@ -502,6 +628,31 @@ def _detect_once(
         n_candidates=len(cands),
         bank=bank,
     )
+
+
+def _dedupe(acc: list[Any], min_separation_m: float) -> list[Any]:
+    """Duplicates within ``min_separation_m / |v|`` in time keep the best chi-square; sorted by
+    time. The kept transit times are held sorted, so each candidate is compared only with
+    the kept ones near it (not all of them: this was quadratic in the number of fixes)."""
+    keep: list[Any] = []
+    times: list[float] = []
+    # the gap is at most min_separation_m / 0.1 (the speed floor); a small slack so that the
+    # exact test below decides, as before
+    for det in sorted(acc, key=lambda x: x.chi2):
+        tc = float(det.params[0])
+        gap = min_separation_m / max(abs(det.params[1]), 0.1)
+        k = bisect.bisect_left(times, tc - gap - 1e-9)
+        clash = False
+        while k < len(times) and times[k] <= tc + gap + 1e-9:
+            if not abs(tc - times[k]) > gap:
+                clash = True
+                break
+            k += 1
+        if not clash:
+            bisect.insort(times, tc)
+            keep.append(det)
+    keep.sort(key=lambda x: x.params[0])
+    return keep
 
 
 def _motion_fixes(
@@ -556,4 +707,5 @@ def _motion_fixes(
         sd_speed=sd[:, 1],
         score=np.array([d.score for d in dets]),
         correlation=corr,
+        sd_height=sd[:, 3],
     )

@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 
 from sweepmap import rotations
 from sweepmap.calibration.estimator import Estimator
-from sweepmap.markers import model
+from sweepmap.markers import kernel, model
 from sweepmap.physics import head as headmod
 from sweepmap.types import HeadConfig, MarkerSpec, Session
 
@@ -58,6 +58,8 @@ GRID_X_M = (-0.20, 0.20)
 GRID_Y_M = (-0.55, 0.55)
 GRID_Z_M = (-0.40, -0.01)
 GRID_STEP_M = 0.005
+#: Channels per grid node: the 6 field products and 2 zeros (padding for vector code).
+GRID_CHANNELS = kernel.GRID_CHANNELS
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,10 @@ class FieldGrid:
     ----------
     origin : (3,) float, m -- body position of grid node (0, 0, 0).
     step : float, m
-    products : (6, nx, ny, nz) float -- ``xx, yy, zz, xy, xz, yz`` components of
-        ``(h_R h_T^T + h_T h_R^T) / 2`` [A^2/m^2 per A^2, turns included].
+    products : (nx, ny, nz, 8) float -- ``xx, yy, zz, xy, xz, yz`` components of
+        ``(h_R h_T^T + h_T h_R^T) / 2`` [A^2/m^2 per A^2, turns included] and two zero
+        channels: channel-last and padded to 8 so that one node is one 64-byte cache line
+        and one SIMD register in the interpolation kernels (:mod:`sweepmap.markers.kernel`).
     scale : complex -- detector output [V] per unit coupling (``model.response_scale``).
     """
 
@@ -86,11 +90,13 @@ class FieldGrid:
         pts = np.stack([xx.ravel(), yy.ravel(), zz.ravel()], axis=1)
         h_t, h_r = headmod.coil_fields_b(head, pts)
         idx = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-        prod = np.stack([0.5 * (h_r[:, i] * h_t[:, j] + h_r[:, j] * h_t[:, i]) for i, j in idx])
+        prod = np.zeros((*xx.shape, GRID_CHANNELS))
+        for c, (i, j) in enumerate(idx):
+            prod[..., c] = (0.5 * (h_r[:, i] * h_t[:, j] + h_r[:, j] * h_t[:, i])).reshape(xx.shape)
         return cls(
             origin=np.array([a[0] for a in axes]),
             step=float(step),
-            products=np.ascontiguousarray(prod.reshape(6, *xx.shape)),
+            products=prod,
             scale=model.response_scale(head),
         )
 
@@ -158,8 +164,6 @@ def grid_template(
 ) -> ComplexArray:
     """(S,) imprint [V] of ``marker`` at along-track distances ``s`` [m] from the field grid
     (:func:`sweepmap.markers.kernel.grid_imprint`, unit speed)."""
-    from sweepmap.markers import kernel
-
     discs = marker.discs
     tens = [model.disc_tensor(m, marker.disc_diameter_m, frequency_hz) for m in discs]
     a = np.array([t[0, 0] for t in tens], complex)

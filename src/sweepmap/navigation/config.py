@@ -67,7 +67,9 @@ class NavigationConfig:
     use_markers, use_marker_speed, use_marker_height, use_turn_zupt, use_range,
     use_magnetometer, use_static.
     marker_height_sd : float, m -- sigma of the coil height a marker fix carries (the fitted
-        height above the disc tops; MarkerFixes has no sd for it).
+        height above the disc tops) when the fixes give no ``sd_height``.
+    marker_height_sd_floor : float, m -- lower bound of the fixes' own ``sd_height`` (the
+        ground under the head is rough by several mm, thesis soil model; 2 mm).
     gate_sigma : float -- default innovation gate [sigma] of every source (PX4: 5).
     gates : tuple of (source, gate_sigma) -- per-source overrides. Range: 3 sigma (13 mm),
         because vegetation returns are one-sided and 1.2-4 cm short: with 5 sigma they passed
@@ -118,6 +120,7 @@ class NavigationConfig:
     use_marker_speed: bool = True
     use_marker_height: bool = True
     marker_height_sd: float = 0.01
+    marker_height_sd_floor: float = 0.002
     use_turn_zupt: bool = True
     use_range: bool = True
     use_magnetometer: bool = True

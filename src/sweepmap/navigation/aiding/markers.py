@@ -3,10 +3,11 @@
 A fix (:class:`sweepmap.types.MarkerFixes`, thesis section 5.1.3) is precise along the
 marker axis (the sharp extremum of the imprint) and coarse across it, so it becomes two
 scalar rows of one group: the coil-centre position along ``u = (cos axis, sin axis)`` with
-variance ``sd_along^2 + (speed sd_time)^2`` and across it (``(-sin, cos)``) with
-``sd_across^2``. The fix time lies between IMU samples; the row is fused at the nearest one
-and the model moves the prediction back by ``dt = t_epoch - t_fix`` with the estimated
-velocity, ``h = u . (p_coil - v_coil dt)``. The speed is one row, ``h = u . v_coil``. The
+variance ``sd_along^2`` (which holds the transit time's uncertainty) and across it
+(``(-sin, cos)``) with ``sd_across^2``; correlated fixes are fused along the principal axes
+of their 2 x 2 covariance. The fix time lies between IMU samples; the row is fused at the
+nearest one and the model moves the prediction back by ``dt = t_epoch - t_fix`` with the
+estimated velocity, ``h = u . (p_coil - v_coil dt)``. The speed is one row, ``h = u . v_coil``. The
 fitted height above the disc tops, when finite, is a third source: the coil centre's
 ``upward = height - depth_m`` of the marker (the same position model with ``u = (0, 0, 1)``),
 sigma ``marker_height_sd``. A fix with an along/across ``correlation`` c (a yawed head) is
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
 
 from sweepmap.navigation.aiding.rows import (
     KIND_POSITION,
@@ -58,9 +60,9 @@ def marker_control(
     u = np.column_stack([np.cos(axis), np.sin(axis), np.zeros(len(idx))])
     w = np.column_stack([-np.sin(axis), np.cos(axis), np.zeros(len(idx))])
     pos = fixes.position_n[idx]
-    sd_t = np.nan_to_num(fixes.sd_time[idx], nan=0.0)
-    speed = np.nan_to_num(fixes.speed[idx], nan=0.0)
-    r_along = fixes.sd_along[idx] ** 2 + (speed * sd_t) ** 2
+    # sd_along is the sd of the position at the stated time: the transit time's own
+    # uncertainty is already in it (MarkerFixes), adding speed * sd_time would count it twice
+    r_along = fixes.sd_along[idx] ** 2
     r_across = fixes.sd_across[idx] ** 2
     corr = getattr(fixes, "correlation", None)
     if corr is not None:
@@ -122,11 +124,24 @@ def marker_control(
             MARKER_HEIGHT,
             KIND_POSITION,
             hgt[s],
-            np.full(len(s), config.marker_height_sd**2),
+            _height_variance(fixes, idx[s], config),
             up,
             t[s],
         )
     return pos_rows, speed_rows, height_rows
+
+
+def _height_variance(
+    fixes: MarkerFixes, rows: NDArray[np.intp], config: NavigationConfig
+) -> FloatArray:
+    """Variance of the fixes' heights: the markers stage's own sd where it gives one (floored
+    at ``marker_height_sd_floor``), else ``marker_height_sd``."""
+    if fixes.sd_height is None:
+        return np.full(len(rows), config.marker_height_sd**2)
+    sd = np.asarray(fixes.sd_height, float)[rows]
+    floored = np.maximum(sd, config.marker_height_sd_floor)
+    sd = np.where(np.isfinite(sd), floored, config.marker_height_sd)
+    return np.asarray(sd**2, dtype=float)
 
 
 @njit(cache=True)
