@@ -1,0 +1,77 @@
+"""The markers and navigation stages in the loop, as `sweepmap process` runs them."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sweepmap.calibration.file import write_calibration
+from sweepmap.calibration.run import calibrate_session
+from sweepmap.conventions import MARKER_FIX_COLUMNS, TRAJECTORY_OUTPUT_COLUMNS
+from sweepmap.io.session import write_session
+from sweepmap.pipeline import markers_and_navigation, process
+from sweepmap.sim.scenario import load_scenario
+from sweepmap.sim.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return calibrate_session(simulate(load_scenario("calibration"))).calibration
+
+
+@pytest.fixture(scope="module")
+def session():
+    return simulate(replace(load_scenario("pinpoint"), seed=5, duration_s=40.0))
+
+
+def test_given_a_pinpoint_session_when_processed_then_markers_aid_the_navigation(
+    session, calibration
+):
+    """GIVEN a simulated pinpoint session of a calibrated ADIS16405 with targets and soil,
+    WHEN markers and navigation run in two passes, THEN most truth marker passes are found
+    with the right marker, the aided trajectory beats the unaided prior by far, and its
+    horizontal error is at the centimetre level."""
+    det, prior, nav = markers_and_navigation(session, calibration)
+    assert det is not None and prior is not None
+    mp = session.truth.marker_passes
+    tr = session.truth.trajectory
+    matched = 0
+    for t, mid in zip(mp.time, mp.marker_id, strict=True):
+        k = np.flatnonzero(np.abs(det.fixes.time - t) < 0.1)
+        matched += int(len(k) == 1 and det.fixes.marker_id[k[0]] == mid)
+    assert matched >= 0.6 * len(mp.time)
+    moving = tr.time > tr.time[0] + 6.0
+
+    def rmse(traj):
+        e = traj.position_n[moving, :2] - tr.position_n[moving, :2]
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+    assert rmse(nav.best) < 0.05
+    assert rmse(nav.best) < 0.2 * rmse(prior.best)
+    fused = next(s for s in nav.sources if s.source == "marker_position")
+    assert fused.n_fused >= len(det.fixes)  # two principal-axis rows per fix, most fused
+
+
+def test_process_writes_marker_fixes_and_trajectory_with_the_contract_columns(
+    session, calibration, tmp_path
+):
+    write_session(session, tmp_path / "s")
+    write_calibration(calibration, tmp_path / "cal.toml")
+    out = tmp_path / "out"
+    result = process(tmp_path / "s", out, calibration=tmp_path / "cal.toml")
+    assert not result.failed
+    assert result.stages["markers"].startswith("done") and result.stages["navigation"].startswith(
+        "done"
+    )
+    with (out / "marker_fixes.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == MARKER_FIX_COLUMNS and len(rows) > 10
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header) == TRAJECTORY_OUTPUT_COLUMNS
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["accuracy_against_truth"]["horizontal_rmse_m"] < 0.05
+    assert any(name.startswith("markers/detection_") for name in manifest["outputs"])
