@@ -111,3 +111,28 @@ def test_the_line_covariance_is_honest_for_an_ambiguous_lateral_sign():
         cov = np.array([[out.sd_along[0] ** 2, r], [r, out.sd_across[0] ** 2]])
         d2.append(e_m @ np.linalg.solve(cov, e_m))
     assert 0.5 < np.mean(d2) <= 2.2
+
+
+def test_a_wrong_marker_identity_is_dropped_by_its_neighbours():
+    """GIVEN fixes every 0.7 s along a sweep whose prior has drifted by 0.8 m but moves
+    right, one of them named as the other marker (1 m away), THEN only that one is dropped."""
+    from sweepmap.markers.geometry import consistent
+
+    t = np.arange(6) * 0.7
+    true_e = np.where(np.arange(6) % 2 == 0, -0.5, 0.5)  # M1, M2, M1, ...
+    pos = np.column_stack([true_e, np.zeros(6)])
+    pos[3, 0] = -0.5  # the pass over M2 named M1
+    one = np.ones(6)
+    fx = MarkerFixes(
+        t, np.array(["M1", "M2", "M1", "M1", "M1", "M2"]), pos, 0 * one, one, 0 * one,
+        0.1 * one, 0.002 * one, 0.002 * one, 0.03 * one, 0.01 * one, one,
+    )
+    tt = np.linspace(-1.0, 5.0, 601)
+    prior_e = np.interp(tt, t, true_e) + 0.8 + 0.01 * tt  # drifted, but its motion is right
+    z = np.zeros((len(tt), 3))
+    p = z.copy()
+    p[:, 0] = prior_e
+    q = np.tile([1.0, 0, 0, 0], (len(tt), 1))
+    motion = NavTrajectory(tt, p, z, q, z, z, z, z, z, z, z, np.zeros(len(tt)))
+    keep = consistent(fx, motion)
+    assert keep.tolist() == [True, True, True, False, True, True]

@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sweepmap import rotations
 from sweepmap.types import FloatArray, MarkerFixes, MarkerSpec, NavTrajectory
@@ -113,3 +114,42 @@ def fixes_on_sweep_lines(
         correlation=np.clip(cov_ac / (sd_along * sd_across), -0.999, 0.999),
         sd_height=fixes.sd_height,
     )
+
+
+#: Neighbouring fixes within this time [s] are compared through the prior's relative motion.
+CONSISTENCY_WINDOW_S = 3.0
+#: Largest disagreement [m] between two fixes' separation and the prior's displacement; the
+#: markers of a site are >= 0.5 m apart, the unaided prior drifts a few cm in 3 s.
+CONSISTENCY_TOLERANCE_M = 0.25
+
+
+def consistent(
+    fixes: MarkerFixes,
+    motion: NavTrajectory,
+    window_s: float = CONSISTENCY_WINDOW_S,
+    tolerance_m: float = CONSISTENCY_TOLERANCE_M,
+) -> NDArray[np.bool_]:
+    """(N,) True for the fixes that agree with their neighbours in time.
+
+    A wrongly identified marker puts its fix a marker separation (>= 0.5 m) away from the
+    truth; the prior's relative motion over a few seconds is good to a few cm even when its
+    absolute position has drifted far. Two fixes ``j, k`` within ``window_s`` agree when
+    ``|(p_k - p_j) - (prior(t_k) - prior(t_j))| < tolerance_m`` (horizontal). A fix is kept
+    unless more of its neighbours disagree with it than agree (a fix with no neighbour is
+    kept: nothing contradicts it).
+    """
+    n = len(fixes)
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep
+    prior = np.column_stack(
+        [np.interp(fixes.time, motion.time, motion.position_n[:, k]) for k in range(2)]
+    )
+    for k in range(n):
+        near = np.flatnonzero((np.abs(fixes.time - fixes.time[k]) < window_s) & (np.arange(n) != k))
+        if len(near) == 0:
+            continue
+        r = (fixes.position_n[k] - fixes.position_n[near]) - (prior[k] - prior[near])
+        bad = np.hypot(r[:, 0], r[:, 1]) >= tolerance_m
+        keep[k] = bad.sum() <= (~bad).sum()
+    return keep

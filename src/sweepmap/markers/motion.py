@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from sweepmap import rotations
 from sweepmap.markers import kernel
-from sweepmap.markers.geometry import fixes_on_sweep_lines
+from sweepmap.markers.geometry import consistent, fixes_on_sweep_lines
 from sweepmap.types import MarkerFixes, MarkerSpec, NavTrajectory, Session
 
 if TYPE_CHECKING:
@@ -619,6 +619,9 @@ def _detect_once(
     fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
     # each imprint pins the coil centre to a line along the head's x axis (geometry.py)
     fixes = fixes_on_sweep_lines(fixes, motion, tuple(markers.values()))
+    # a wrong marker identity shows as a jump of a marker separation against the prior's
+    # relative motion: drop the fixes their neighbours contradict
+    fixes = fixes.select(consistent(fixes, motion))
     say("done", 1.0)
     return MarkerDetection(
         fixes=fixes,
