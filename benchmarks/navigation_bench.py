@@ -202,7 +202,13 @@ def _tile(session: Session, fixes: MarkerFixes, times: int) -> tuple[Session, Ma
 
 
 def _peak_rss_mb() -> float:
-    """Peak resident set size of this process so far [MB] (Linux: ru_maxrss in kB)."""
+    """Peak resident set size of this process so far [MB]: VmHWM of /proc/self/status (Linux).
+    Not ``getrusage``'s ru_maxrss, which Linux carries across exec from the parent, so a
+    spawned child would report the benchmark's own peak."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
