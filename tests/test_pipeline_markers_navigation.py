@@ -75,3 +75,22 @@ def test_process_writes_marker_fixes_and_trajectory_with_the_contract_columns(
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["accuracy_against_truth"]["horizontal_rmse_m"] < 0.05
     assert any(name.startswith("markers/detection_") for name in manifest["outputs"])
+
+
+def test_detection_plots_draw_the_fit_that_was_accepted(session, calibration):
+    """The report's detection plot shows the motion-prior fit itself: the drawn curve follows
+    the plotted samples to within a few noise sigmas (re and im)."""
+    import matplotlib.pyplot as plt
+
+    from sweepmap.markers import plot_detection
+
+    det, _, _ = markers_and_navigation(session, calibration)
+    accepted = [d for d in det.detections if d.accepted][:5]
+    assert accepted
+    for d in accepted:
+        fig = plot_detection(session, det, d)
+        lines = fig.axes[0].lines
+        data_re, data_im, fit_re, fit_im = (np.asarray(ln.get_ydata()) for ln in lines[:4])
+        resid = np.concatenate([data_re - fit_re, data_im - fit_im])
+        assert np.sqrt(np.mean(resid**2)) < 4.0 * det.noise_v
+        plt.close(fig)

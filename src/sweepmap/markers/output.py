@@ -71,6 +71,8 @@ def plot_detection(
     matplotlib.figure.Figure
     """
     assert session.detector is not None
+    if detection.motion is not None:
+        return _plot_motion_detection(session, detection, path)
     bank = result.bank
     mk = next(m for m in session.markers if m.id == detection.marker_id)
     t = session.detector.time - bank.latency_s
@@ -87,6 +89,41 @@ def plot_detection(
     base_i = np.interp(0.0, tau, z[sel].imag) - np.interp(0.0, tf, m.imag)
     ax.plot(tf, m.real + base, "-", color="C0", lw=1, label="fit re (offset)")
     ax.plot(tf, m.imag + base_i, "-", color="C3", lw=1, label="fit im (offset)")
+    ax.axvline(0.0, color="k", lw=0.5)
+    state = "accepted" if detection.accepted else f"rejected: {detection.reason}"
+    ax.set_title(
+        f"{detection.marker_id} at {detection.params[0]:.3f} s, v = {detection.params[1]:.2f} m/s,"
+        f" h = {detection.params[3] * 1e3:.0f} mm ({state})",
+        fontsize=8,
+    )
+    ax.set_xlabel("time from transit [s]")
+    ax.set_ylabel("detector output [V]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(Path(path), dpi=100)
+    return fig
+
+
+def _plot_motion_detection(
+    session: Session, detection: Detection, path: Path | str | None
+) -> Figure:
+    """A motion-prior detection: the signal over the fitted window and the fitted imprint
+    plus the window's quadratic complex baseline (the fit projects it out; here it is
+    re-estimated by least squares from signal minus imprint, for display)."""
+    assert session.detector is not None and detection.motion is not None
+    fit = detection.motion
+    t = session.detector.time[fit.index]
+    z = session.detector.signal[fit.index]
+    tau = t - float(detection.params[0])
+    basis = np.vander(tau, 3)
+    coef, *_ = np.linalg.lstsq(basis, z - fit.model_v, rcond=None)
+    model = fit.model_v + basis @ coef
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(tau, z.real, "o", ms=3, color="C0", label="re")
+    ax.plot(tau, z.imag, "o", ms=3, color="C3", label="im")
+    ax.plot(tau, model.real, "-", color="C0", lw=1, label="fit re (imprint + baseline)")
+    ax.plot(tau, model.imag, "-", color="C3", lw=1, label="fit im (imprint + baseline)")
     ax.axvline(0.0, color="k", lw=0.5)
     state = "accepted" if detection.accepted else f"rejected: {detection.reason}"
     ax.set_title(
