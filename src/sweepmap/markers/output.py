@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from sweepmap.conventions import MARKER_FIX_COLUMNS
@@ -89,20 +90,7 @@ def plot_detection(
     base_i = np.interp(0.0, tau, z[sel].imag) - np.interp(0.0, tf, m.imag)
     ax.plot(tf, m.real + base, "-", color="C0", lw=1, label="fit re (offset)")
     ax.plot(tf, m.imag + base_i, "-", color="C3", lw=1, label="fit im (offset)")
-    ax.axvline(0.0, color="k", lw=0.5)
-    state = "accepted" if detection.accepted else f"rejected: {detection.reason}"
-    ax.set_title(
-        f"{detection.marker_id} at {detection.params[0]:.3f} s, v = {detection.params[1]:.2f} m/s,"
-        f" h = {detection.params[3] * 1e3:.0f} mm ({state})",
-        fontsize=8,
-    )
-    ax.set_xlabel("time from transit [s]")
-    ax.set_ylabel("detector output [V]")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(Path(path), dpi=100)
-    return fig
+    return _finish(fig, ax, detection, path)
 
 
 def _plot_motion_detection(
@@ -124,6 +112,11 @@ def _plot_motion_detection(
     ax.plot(tau, z.imag, "o", ms=3, color="C3", label="im")
     ax.plot(tau, model.real, "-", color="C0", lw=1, label="fit re (imprint + baseline)")
     ax.plot(tau, model.imag, "-", color="C3", lw=1, label="fit im (imprint + baseline)")
+    return _finish(fig, ax, detection, path)
+
+
+def _finish(fig: Figure, ax: Axes, detection: Detection, path: Path | str | None) -> Figure:
+    """Title (marker, transit, speed, height, verdict), labels, legend; write ``path``."""
     ax.axvline(0.0, color="k", lw=0.5)
     state = "accepted" if detection.accepted else f"rejected: {detection.reason}"
     ax.set_title(
