@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo-out
 
-.PHONY: install demo test bench check clean
+.PHONY: install demo test bench check golden clean
 
 install: $(STAMP)
 
@@ -24,10 +24,14 @@ demo: install
 	$(BIN)/sweepmap process $(DEMO)/session --out $(DEMO)/results --calibration $(DEMO)/calibration.toml
 
 test: install
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 bench: install
 	$(BIN)/python benchmarks/run.py --out BENCHMARKS.md
+
+# golden replays (docs/golden.md): rewrite tests/golden/expected/, then review the diff and commit it
+golden: install
+	$(BIN)/python tests/golden/replay.py --update
 
 check: install
 	$(BIN)/ruff check src tests benchmarks

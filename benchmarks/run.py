@@ -404,6 +404,8 @@ SECTIONS = (
     ("multitone_bench", "multitone_figures", "multitone_section", "multi-tone sinc (issue 7)"),
     ("live_bench", "live_figures", "live_section", "live mode (issue 9)"),
     ("batch_bench", "batch_figures", "batch_section", "campaign batch (issue 9)"),
+    ("memory_bench", "memory_figures", "memory_section", "1-hour session memory (issue 10)"),
+    ("faults_bench", "faults_figures", "faults_section", "fault responses (issue 10)"),
 )
 
 

@@ -63,6 +63,7 @@ def _targets(
         category=np.array(category),
         label=np.array(["fragment-steel"] * n),
         fit_rmse=np.full(n, 0.003),
+        area_m2=np.full(n, np.nan),
     )
 
 

@@ -355,7 +355,7 @@ def process(
             if status.startswith("failed")
             else "yellow"
         )
-        console.print(f"  {stage:<12} [{colour}]{status}[/]")
+        console.print(f"  {stage:<12} [{colour}]{escape(status)}[/]")
     if result.accuracy:
         a = result.accuracy
         console.print(

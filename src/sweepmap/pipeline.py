@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     import xarray as xr
 
     from sweepmap.imaging import GroundBalance
+    from sweepmap.imaging.quality import QualityReport
     from sweepmap.markers import MarkerConfig, MarkerDetection, TemplateBank
     from sweepmap.navigation import NavigationConfig
     from sweepmap.physics.head import DoubleDHead
@@ -167,6 +168,12 @@ def _stage_calibration(
             )
         else:
             result.stages["calibration"] = "skipped: no calibration given, SI samples used as read"
+            if session.config.kind == "survey":
+                result.notes.append(
+                    "calibration: none given, so the IMU's scale factors and misalignments "
+                    "are not in the navigation's error model and its sds are optimistic "
+                    "(docs/reliability.md); calibrate in the field with `sweepmap calibrate`"
+                )
         return None
     try:
         cal: Calibration = read_calibration(path)
@@ -337,6 +344,15 @@ def _stage_markers_navigation(
         f"done: {kind}, {aided}, {len(nav.filtered.time)} epochs; fused/considered per "
         f"source: {fused}; {len(nav.resets)} resets"
     )
+    if nav.imu_rejected:
+        reasons = sorted({r for _, _, r in nav.imu_rejected})
+        span = sum(b - a for a, b, _ in nav.imu_rejected)
+        result.notes.append(
+            f"navigation: {len(nav.imu_rejected)} run(s) of IMU samples left out "
+            f"({', '.join(reasons)}; {span:.2f} s in all): the filter bridged them as gaps"
+        )
+        details = result.details.setdefault("navigation", {})
+        details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
     return nav
 
 
@@ -459,6 +475,8 @@ class ImagingResult:
         session has one).
     head_info : dict -- how the head model was obtained (for run.json).
     notes : list of str
+    quality : QualityReport -- the areas whose data cannot be analysed
+        (:func:`sweepmap.imaging.quality.problem_areas`).
     """
 
     samples: PositionedSamples
@@ -468,6 +486,7 @@ class ImagingResult:
     head: DoubleDHead
     head_info: dict[str, object]
     notes: list[str]
+    quality: QualityReport
 
 
 def head_model(session: Session, time_offset: float = 0.0) -> tuple[DoubleDHead, dict[str, object]]:
@@ -508,6 +527,8 @@ def image_session(
     ``settings``: the grid (None: :class:`~sweepmap.pipeline_config.ImagingSettings`).
     """
     from sweepmap.imaging import GroundBalance, balance_carriers, georeference, grid_samples
+    from sweepmap.imaging.georef import flag_uncertain_positions
+    from sweepmap.imaging.quality import problem_areas
 
     if session.detector is None:
         raise ValueError("the session has no detector stream")
@@ -517,6 +538,8 @@ def image_session(
     except ValueError as exc:
         notes.append(f"imaging: time offset not estimated ({exc}); 0 used")
         samples = georeference(session.detector, trajectory, time_offset=0.0, full_scale_v="auto")
+    st = settings or ImagingSettings()
+    samples = flag_uncertain_positions(samples, st.max_position_sd)
     if head is None:
         head, info = head_model(session, samples.time_offset)
     else:
@@ -530,14 +553,15 @@ def image_session(
     balanced = balance.transform(samples)
     if samples.carriers:
         balanced, _ = balance_carriers(samples, balanced, head)
-    st = settings or ImagingSettings()
     maps = grid_samples(
         balanced,
         spacing=st.spacing,
         method=st.method,
         fill_radius=st.fill_radius,
     )
-    return ImagingResult(samples, balance, balanced, maps, head, info, notes)
+    footprint = st.area_footprint or head.config.diameter_m / 2
+    quality = problem_areas(samples, footprint_m=footprint)
+    return ImagingResult(samples, balance, balanced, maps, head, info, notes, quality)
 
 
 def _stage_imaging(
@@ -565,12 +589,21 @@ def _stage_imaging(
     import numpy as np
 
     from sweepmap.imaging import coverage_gaps, plot_maps, write_maps
+    from sweepmap.imaging.quality import write_areas
 
     try:
         progress("imaging: georeferencing, head model, ground balance, gridding", 0.0)
         imaging = image_session(session, nav.best, settings=config.imaging)
     except ValueError as exc:
-        result.stages["imaging"] = f"failed: {exc}"
+        sd = np.hypot(nav.best.position_sd_n[:, 0], nav.best.position_sd_n[:, 1])
+        worse = float(np.mean(~(sd <= config.imaging.max_position_sd))) if sd.size else 1.0
+        why = (
+            f"; the navigation's horizontal sd exceeds {config.imaging.max_position_sd:g} m "
+            f"over {worse:.0%} of the session: the whole survey cannot be analysed"
+            if worse > 0.5
+            else ""
+        )
+        result.stages["imaging"] = f"failed: {exc}{why}"
         return None
     result.notes += imaging.notes
     samples, balance, maps, head_info = (
@@ -600,7 +633,20 @@ def _stage_imaging(
         },
         "covered_fraction": gaps.covered_fraction,
         "gaps": len(gaps.gaps),
+        "cannot_analyse": imaging.quality.summary(),
     }
+    write_areas(imaging.quality, out / "cannot_analyse.csv")
+    result.outputs.append("cannot_analyse.csv")
+    if imaging.quality.areas:
+        result.notes.append(
+            f"imaging: {len(imaging.quality.areas)} area(s) cannot be analysed "
+            f"({sum(a.area_m2 for a in imaging.quality.areas):.3f} m2; "
+            + ", ".join(sorted({a.reason for a in imaging.quality.areas}))
+            + "): cannot-analyse rows in the dig list"
+        )
+    if imaging.quality.unpositioned:
+        n_un = sum(n for _, _, n in imaging.quality.unpositioned)
+        result.notes.append(f"imaging: {n_un} detector samples have no position (flagged)")
     result.stages["imaging"] = (
         f"done: {int(flags[0])} samples positioned, {int(flags[1])} flagged; time offset "
         f"{samples.time_offset * 1e3:.1f} +- {samples.time_offset_sd * 1e3:.1f} ms; "
@@ -622,7 +668,7 @@ def _stage_targets(
         result.stages["targets"] = "not run: no maps"
         return
     from sweepmap.targets import ThreatClassifier, load_library
-    from sweepmap.targets.output import write_targets
+    from sweepmap.targets.output import with_areas, write_targets
     from sweepmap.targets.run import characterise_targets
 
     ts = config.targets
@@ -652,10 +698,10 @@ def _stage_targets(
     except ValueError as exc:
         result.stages["targets"] = f"failed: {exc}"
         return
-    write_targets(analysis.targets, out / "targets.csv")
+    t = with_areas(analysis.targets, imaging.quality)
+    write_targets(t, out / "targets.csv")
     result.outputs.append("targets.csv")
     _write_normalised_maps(imaging, analysis.targets, out, result, config.imaging.reference_height)
-    t = analysis.targets
     counts = {c: int((t.category == c).sum()) for c in sorted(set(t.category.tolist()))}
     result.details["targets"] = {"classifier": analysis.classifier.summary(), "categories": counts}
     if analysis.spectra is not None:

@@ -44,12 +44,19 @@ class ImagingSettings:
     method : str -- "mean" or "weighted" (the thesis' weighted-average gap filling).
     fill_radius : float, m -- largest gap "weighted" fills.
     reference_height : float, m -- head height of the normalised maps.
+    max_position_sd : float, m -- samples whose horizontal position 1-sigma has grown by
+        more than this over its best value in the session are left out of the maps and make
+        a "cannot-analyse" area ("position uncertain", docs/reliability.md).
+    area_footprint : float or None, m -- radius of ground a flagged sample makes
+        cannot-analyse; None: the head's D radius.
     """
 
     spacing: float = 0.005
     method: Literal["mean", "weighted"] = "mean"
     fill_radius: float = 0.02
     reference_height: float = 0.10
+    max_position_sd: float = 0.05
+    area_footprint: float | None = None
 
 
 @dataclass(frozen=True)
@@ -176,6 +183,9 @@ def _convert(value: Any, hint: Any) -> Any:
         if not isinstance(value, bool):
             raise TypeError(f"expected true or false, got {value!r}")
         return value
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**63 - 1:
+        # TOML integers are 64-bit; tomllib reads longer ones, which overflow a float
+        raise ValueError("integer too large: TOML integers are 64-bit")
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"expected an integer, got {value!r}")

@@ -495,8 +495,11 @@ class NavigationResult:
     telemetry : NavTelemetry -- every measurement row.
     sources : tuple of NavSourceStatus -- one per source that had rows.
     resets : tuple of NavReset
-    static : (N,) bool -- the detected static samples.
+    static : (N,) bool -- the detected static samples (of the IMU samples integrated).
     turns : (K,) float, s -- the detected sweep reversals.
+    imu_rejected : tuple of (t_start, t_end, reason) -- runs of IMU samples the navigation
+        left out (clipped, stuck or garbage; :mod:`sweepmap.navigation.screen`): the
+        trajectory has a gap there.
     """
 
     filtered: NavTrajectory
@@ -506,6 +509,7 @@ class NavigationResult:
     resets: tuple[NavReset, ...]
     static: NDArray[np.bool_]
     turns: FloatArray
+    imu_rejected: tuple[tuple[float, float, str], ...] = ()
 
     @property
     def best(self) -> NavTrajectory:
@@ -520,6 +524,7 @@ FLAG_NAVIGATION_GAP = 2  # inside a gap of the trajectory (no epoch within max_g
 FLAG_NO_HEIGHT = 4  # height above ground unknown
 FLAG_SATURATED = 8  # detector at its ADC full scale
 FLAG_NOT_FINITE = 16  # the detector reading is NaN or inf
+FLAG_POSITION_UNCERTAIN = 32  # horizontal position 1-sigma above the imaging stage's limit
 
 
 @dataclass(frozen=True)
@@ -614,6 +619,9 @@ class Targets:
     category : (N,) str -- dig, cannot-decide, likely-clutter or cannot-analyse.
     label : (N,) str -- the closest library item (``""`` when none).
     fit_rmse : (N,) float, V -- residual RMS of the inversion.
+    area_m2 : (N,) float, m^2 -- NaN for an object; for a row that is an area the data
+        cannot analyse (category "cannot-analyse", :mod:`sweepmap.imaging.quality`), its
+        area; such a row's position is the area's centroid, its depth NaN.
     """
 
     target_id: NDArray[np.str_]
@@ -629,6 +637,12 @@ class Targets:
     category: NDArray[np.str_]
     label: NDArray[np.str_]
     fit_rmse: FloatArray
+    area_m2: FloatArray
 
     def __len__(self) -> int:
         return len(self.target_id)
+
+    @property
+    def is_area(self) -> NDArray[np.bool_]:
+        """(N,) bool -- the rows that are cannot-analyse areas, not objects."""
+        return np.asarray(np.isfinite(self.area_m2), dtype=np.bool_)

@@ -97,78 +97,151 @@ def write_calibration(cal: Calibration, path: str | Path) -> Path:
     return path
 
 
+#: Keys of the tables (anything else is a typo and an error, as at the top level).
+_TRIAD_KEYS = frozenset(_triad_table(TriadCalibration(np.zeros(3), np.ones(3), np.zeros(3), "")))
+_NOISE_TABLE_KEYS = frozenset({*_NOISE_KEYS, "duration_s"})
+_INCL_TABLE_KEYS = frozenset({*_INCL_KEYS, "rmse_before", "rmse_after"})
+#: TOML integers are 64-bit; tomllib reads longer ones, which no float can hold.
+_INT_MAX = 2**63 - 1
+
+
+def _is_number(value: object) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and not (isinstance(value, int) and abs(value) > _INT_MAX)
+    )
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 class _Reader:
+    """Typed access to the document; every problem is a CalibrationFileError naming the key.
+
+    NaN is accepted only where the writer writes it for "unknown" (``nan_ok``: uncertainties,
+    noise figures, RMSEs, the reference); infinity never.
+    """
+
     def __init__(self, label: str) -> None:
         self.label = label
 
     def fail(self, key: str, message: str) -> CalibrationFileError:
         return CalibrationFileError(f"{self.label}: {key}: {message}")
 
+    def table(self, doc: dict[str, Any], section: str, known: frozenset[str]) -> dict[str, Any]:
+        value = doc[section]
+        if not isinstance(value, dict):
+            raise self.fail(f"[{section}]", f"must be a table, not {_short(value)}")
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise self.fail(f"[{section}] {', '.join(unknown)}", "unknown key(s)")
+        return value
+
     def vector(
-        self, table: dict[str, Any], section: str, key: str, n: int, required: bool = True
+        self,
+        table: dict[str, Any],
+        section: str,
+        key: str,
+        n: int,
+        required: bool = True,
+        nan_ok: bool = False,
     ) -> np.ndarray:
         if key not in table:
             if required:
                 raise self.fail(f"[{section}] {key}", "missing")
             return np.full(n, np.nan)
         value = table[key]
-        try:
-            arr = np.asarray([float(v) for v in value], dtype=float)
-        except (TypeError, ValueError):
-            raise self.fail(f"[{section}] {key}", f"{value!r} is not a list of numbers") from None
-        if arr.shape != (n,):
-            raise self.fail(f"[{section}] {key}", f"needs {n} numbers, has {arr.size}")
+        if not isinstance(value, list) or not all(_is_number(v) for v in value):
+            raise self.fail(f"[{section}] {key}", f"{_short(value)} is not a list of numbers")
+        if len(value) != n:
+            raise self.fail(f"[{section}] {key}", f"needs {n} numbers, has {len(value)}")
+        arr = np.asarray([float(v) for v in value], dtype=float)
+        if np.any(np.isinf(arr)) or (not nan_ok and np.any(np.isnan(arr))):
+            raise self.fail(
+                f"[{section}] {key}", "must be finite" + (" (nan = unknown)" if nan_ok else "")
+            )
         return arr
 
     def number(
-        self, table: dict[str, Any], section: str, key: str, default: float | None = None
+        self,
+        table: dict[str, Any],
+        section: str,
+        key: str,
+        default: float | None = None,
+        nan_ok: bool = False,
     ) -> float:
         if key not in table:
             if default is None:
                 raise self.fail(f"[{section}] {key}", "missing")
             return default
         value = table[key]
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(f"[{section}] {key}", f"{value!r} is not a number")
-        return float(value)
+        if not _is_number(value):
+            raise self.fail(f"[{section}] {key}", f"{_short(value)} is not a number")
+        x = float(value)
+        if math.isinf(x) or (not nan_ok and math.isnan(x)):
+            raise self.fail(f"[{section}] {key}", f"{x!r} is not a finite number")
+        return x
 
-    def triad(self, table: Any, section: str) -> TriadCalibration:
-        if not isinstance(table, dict):
-            raise self.fail(f"[{section}]", "is not a table")
-        for key in ("static_intervals", "rmse_before", "rmse_after"):
-            self.number(table, section, key)
+    def count(self, table: dict[str, Any], section: str, key: str, default: int | None) -> int:
+        if key not in table:
+            if default is None:
+                raise self.fail(f"[{section}] {key}", "missing")
+            return default
+        value = table[key]
+        if not _is_number(value) or not isinstance(value, int) or value < 0:
+            raise self.fail(f"[{section}] {key}", f"{_short(value)} is not a whole number >= 0")
+        return value
+
+    def string(self, table: dict[str, Any], where: str, key: str) -> str:
+        value = table.get(key, "")
+        if not isinstance(value, str):
+            raise self.fail(f"{where}{key}", f"{_short(value)} is not a string")
+        return value
+
+    def triad(self, doc: dict[str, Any], section: str) -> TriadCalibration:
+        table = self.table(doc, section, _TRIAD_KEYS)
         scale = self.vector(table, section, "scale", 3)
-        if not np.all(np.isfinite(scale)) or np.any(scale == 0):
+        if np.any(scale == 0):
             raise self.fail(f"[{section}] scale", "must be finite and non-zero")
         bias = self.vector(table, section, "bias", 3)
-        if not np.all(np.isfinite(bias)):
-            raise self.fail(f"[{section}] bias", "must be finite")
         mis = np.radians(self.vector(table, section, "misalignment_deg", 3))
-        if not np.all(np.isfinite(mis)):
-            raise self.fail(f"[{section}] misalignment_deg", "must be finite")
         align = self.vector(table, section, "alignment", 4, required=False)
-        if np.all(np.isnan(align)):
+        if "alignment" not in table:
             align = np.array([1.0, 0.0, 0.0, 0.0])
-        if abs(np.linalg.norm(align) - 1.0) > 1e-6:
+        with np.errstate(over="ignore"):  # [1e308, ...] is not a unit quaternion either
+            norm = float(np.linalg.norm(align))
+        if abs(norm - 1.0) > 1e-6:
             raise self.fail(f"[{section}] alignment", "is not a unit quaternion")
-        return TriadCalibration(
+        triad = TriadCalibration(
             bias=bias,
             scale=scale,
             misalignment=mis,
-            units=str(table.get("units", "")),
-            bias_sd=self.vector(table, section, "bias_sd", 3, required=False),
-            scale_sd=self.vector(table, section, "scale_sd", 3, required=False),
+            units=self.string(table, f"[{section}] ", "units"),
+            bias_sd=self.vector(table, section, "bias_sd", 3, required=False, nan_ok=True),
+            scale_sd=self.vector(table, section, "scale_sd", 3, required=False, nan_ok=True),
             misalignment_sd=np.radians(
-                self.vector(table, section, "misalignment_sd_deg", 3, required=False)
+                self.vector(
+                    table, section, "misalignment_sd_deg", 3, required=False, nan_ok=True
+                )
             ),
-            static_intervals=int(self.number(table, section, "static_intervals")),
-            rmse_before=self.number(table, section, "rmse_before"),
-            rmse_after=self.number(table, section, "rmse_after"),
-            method=str(table.get("method", "")),
-            iterations=int(self.number(table, section, "iterations", 0.0)),
-            reference=self.number(table, section, "reference", math.nan),
+            static_intervals=self.count(table, section, "static_intervals", None),
+            rmse_before=self.number(table, section, "rmse_before", nan_ok=True),
+            rmse_after=self.number(table, section, "rmse_after", nan_ok=True),
+            method=self.string(table, f"[{section}] ", "method"),
+            iterations=self.count(table, section, "iterations", 0),
+            reference=self.number(table, section, "reference", math.nan, nan_ok=True),
             alignment=align,
         )
+        with np.errstate(all="ignore"):
+            finite = bool(np.all(np.isfinite(triad.matrix)))
+        if not finite:
+            raise self.fail(
+                f"[{section}] scale, misalignment_deg", "the correction matrix overflows"
+            )
+        return triad
 
 
 def read_calibration(path: str | Path) -> Calibration:
@@ -181,51 +254,55 @@ def read_calibration(path: str | Path) -> Calibration:
         raise CalibrationFileError(f"{label}: no such calibration file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise CalibrationFileError(f"{label}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise CalibrationFileError(f"{label}: cannot read the file ({exc.strerror})") from None
     r = _Reader(label)
     if doc.get("format") != CALIBRATION_FORMAT:
-        raise r.fail("format", f"{doc.get('format')!r}; expected {CALIBRATION_FORMAT!r}")
-    raw_units = str(doc.get("raw_units", "si"))
+        raise r.fail("format", f"{_short(doc.get('format'))}; expected {CALIBRATION_FORMAT!r}")
+    raw_units = doc.get("raw_units", "si")
     if raw_units not in ("si", "counts"):
-        raise r.fail("raw_units", f"{raw_units!r}; expected 'si' or 'counts'")
+        raise r.fail("raw_units", f"{_short(raw_units)}; expected 'si' or 'counts'")
     created = doc.get("created", dt.datetime(1970, 1, 1, tzinfo=dt.UTC))
     if not isinstance(created, dt.datetime):
         raise r.fail("created", f"{created!r} is not a TOML date-time")
-    noise = None
-    if "noise" in doc:
-        t = doc["noise"]
-        vals = {
-            k: r.vector(t, "noise", k, 3, required=k != "mag_noise_density") for k in _NOISE_KEYS
-        }
-        noise = NoiseParameters(**vals, duration_s=r.number(t, "noise", "duration_s", math.nan))
-    incl = None
-    if "inclinometer" in doc:
-        t = doc["inclinometer"]
-        incl = InclinometerCorrection(
-            pitch_transfer=r.vector(t, "inclinometer", "pitch_transfer", 3),
-            roll_transfer=r.vector(t, "inclinometer", "roll_transfer", 3),
-            pitch_cross_axis=r.vector(t, "inclinometer", "pitch_cross_axis", 10),
-            roll_cross_axis=r.vector(t, "inclinometer", "roll_cross_axis", 10),
-            rmse_before=r.number(t, "inclinometer", "rmse_before", math.nan),
-            rmse_after=r.number(t, "inclinometer", "rmse_after", math.nan),
-        )
     unknown = sorted(
         set(doc)
         - {"format", "sensor", "created", "source", "raw_units", *TRIADS, "noise", "inclinometer"}
     )
     if unknown:
         raise r.fail(", ".join(unknown), "unknown key(s)")
+    noise = None
+    if "noise" in doc:
+        t = r.table(doc, "noise", _NOISE_TABLE_KEYS)
+        vals = {
+            k: r.vector(t, "noise", k, 3, required=k != "mag_noise_density", nan_ok=True)
+            for k in _NOISE_KEYS
+        }
+        for k, v in vals.items():
+            if np.any(v < 0):
+                raise r.fail(f"[noise] {k}", "must not be negative")
+        noise = NoiseParameters(
+            **vals, duration_s=r.number(t, "noise", "duration_s", math.nan, nan_ok=True)
+        )
+    incl = None
+    if "inclinometer" in doc:
+        t = r.table(doc, "inclinometer", _INCL_TABLE_KEYS)
+        incl = InclinometerCorrection(
+            pitch_transfer=r.vector(t, "inclinometer", "pitch_transfer", 3),
+            roll_transfer=r.vector(t, "inclinometer", "roll_transfer", 3),
+            pitch_cross_axis=r.vector(t, "inclinometer", "pitch_cross_axis", 10),
+            roll_cross_axis=r.vector(t, "inclinometer", "roll_cross_axis", 10),
+            rmse_before=r.number(t, "inclinometer", "rmse_before", math.nan, nan_ok=True),
+            rmse_after=r.number(t, "inclinometer", "rmse_after", math.nan, nan_ok=True),
+        )
     return Calibration(
-        sensor=str(doc.get("sensor", "")),
+        sensor=r.string(doc, "", "sensor"),
         created=created,
-        source=str(doc.get("source", "")),
+        source=r.string(doc, "", "source"),
         raw_units=raw_units,
-        accelerometer=r.triad(doc["accelerometer"], "accelerometer")
-        if "accelerometer" in doc
-        else None,
-        gyroscope=r.triad(doc["gyroscope"], "gyroscope") if "gyroscope" in doc else None,
-        magnetometer=r.triad(doc["magnetometer"], "magnetometer")
-        if "magnetometer" in doc
-        else None,
+        accelerometer=r.triad(doc, "accelerometer") if "accelerometer" in doc else None,
+        gyroscope=r.triad(doc, "gyroscope") if "gyroscope" in doc else None,
+        magnetometer=r.triad(doc, "magnetometer") if "magnetometer" in doc else None,
         noise=noise,
         inclinometer=incl,
     )

@@ -205,10 +205,18 @@ def calibrate_session(
     if imu.mag_i is not None:
         say("magnetometer", 0.6)
         mag_means, _ = average_intervals(intervals, imu.mag_i)
+        # a position where the magnetometer dropped out (NaN readings) has no mean
+        has_mag = np.isfinite(mag_means).all(axis=1)
+        if not has_mag.all():
+            notes.append(
+                f"magnetometer: {int((~has_mag).sum())} position(s) without readings "
+                "(dropouts) were left out of its fit"
+            )
+        mag_means = mag_means[has_mag]
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             mag_fit = MagnetometerCalibrator(reference_ut=field_ut, method=method).fit(  # type: ignore[arg-type]
-                mag_means, acc_means_cal, site=session.config.site
+                mag_means, acc_means_cal[has_mag], site=session.config.site
             )
         notes.extend(f"magnetometer: {w.message}" for w in caught)
         if len(mag_fit.disturbed_):
@@ -231,7 +239,11 @@ def calibrate_session(
         noise_acc = characterise_noise(imu.time[first], acc_static, unit="m/s^2")
         noise_gyro = characterise_noise(imu.time[first], gyro_static, unit="rad/s")
         noise_mag = None
-        if mag_cal is not None and imu.mag_i is not None:
+        if (
+            mag_cal is not None
+            and imu.mag_i is not None
+            and np.isfinite(imu.mag_i[first]).all()
+        ):
             noise_mag = characterise_noise(
                 imu.time[first], mag_cal.apply(imu.mag_i[first]), unit="uT"
             )
@@ -246,8 +258,10 @@ def calibrate_session(
     alignment = None
     acc0 = acc_means_cal[0]
     if mag_cal is not None and imu.mag_i is not None and session.config.site is not None:
-        mag0 = mag_cal.apply(imu.mag_i[first]).mean(axis=0)
+        mag0 = np.nanmean(mag_cal.apply(imu.mag_i[first]), axis=0)
         try:
+            if not np.isfinite(mag0).all():
+                raise ValueError("no magnetometer reading in the first static interval")
             alignment = initial_alignment(acc0, mag0, session.config.site)
         except ValueError as exc:
             notes.append(f"initial alignment: {exc}")

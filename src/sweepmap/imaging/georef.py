@@ -15,6 +15,7 @@ opposite directions disagree; the offset that makes them agree best is the lag.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -30,6 +31,7 @@ from sweepmap.types import (
     FLAG_NO_HEIGHT,
     FLAG_NOT_FINITE,
     FLAG_OUTSIDE_NAVIGATION,
+    FLAG_POSITION_UNCERTAIN,
     FLAG_SATURATED,
     ComplexArray,
     DetectorData,
@@ -41,6 +43,7 @@ from sweepmap.types import (
 __all__ = [
     "TimeOffsetEstimate",
     "estimate_time_offset",
+    "flag_uncertain_positions",
     "georeference",
     "interpolate_pose",
     "slerp",
@@ -457,6 +460,11 @@ def estimate_time_offset(
     span = np.array([np.nanmax(pos_n[:, 0]), np.nanmax(pos_n[:, 1])]) + cell_m - lo
     shape = np.ceil(span / cell_m).astype(int) + 1
     n_cells = int(shape[0] * shape[1])
+    if n_cells > 20_000_000:
+        raise ValueError(
+            f"the trajectory spans {span[0]:.0f} m x {span[1]:.0f} m: too large a grid for the "
+            "lag estimate (the positions have diverged?)"
+        )
 
     def splat(d: float) -> tuple[NDArray[np.intp], FloatArray]:
         """Cells (4, N) and bilinear corner weights (4, N) at offset d (computed on demand
@@ -507,3 +515,31 @@ def estimate_time_offset(
         sweep_direction=direction,
         n_sweeps=n_sweeps,
     )
+
+
+def flag_uncertain_positions(
+    samples: PositionedSamples, max_position_sd_m: float
+) -> PositionedSamples:
+    """``samples`` with FLAG_POSITION_UNCERTAIN set where the horizontal position is more
+    uncertain than ``max_position_sd_m``.
+
+    The measure is the growth of the horizontal variance (easting plus northing) over its
+    smallest value in the session, as a 1-sigma: an uncertainty common to every sample --
+    the unknown start of a survey without markers, the site frame's own offset -- shifts
+    the whole map but does not blur it, while what the navigation lost since its best
+    moment does. Such a sample is left out of the maps and the inversion, like every
+    flagged one: an object under it could be anywhere within a few sigma, too far for a dig
+    list entry. The ground it covered becomes a cannot-analyse area
+    (:mod:`sweepmap.imaging.quality`).
+    """
+    if not max_position_sd_m > 0:
+        raise ValueError(f"max_position_sd_m must be positive, got {max_position_sd_m!r}")
+    sd = np.asarray(samples.position_sd_n, float)[:, :2]
+    var = sd[:, 0] ** 2 + sd[:, 1] ** 2
+    finite = np.isfinite(var)
+    floor = float(np.min(var[finite])) if finite.any() else 0.0
+    with np.errstate(invalid="ignore"):
+        uncertain = np.sqrt(np.maximum(var - floor, 0.0)) > max_position_sd_m
+    flag = np.asarray(samples.flag, np.int64).copy()
+    flag[uncertain] |= FLAG_POSITION_UNCERTAIN
+    return dataclasses.replace(samples, flag=flag)

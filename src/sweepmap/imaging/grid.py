@@ -30,12 +30,22 @@ __all__ = ["Gap", "GapReport", "coverage_gaps", "grid_samples"]
 Region = tuple[float, float, float, float]
 
 
+#: Largest grid (cells) the imaging stage makes: 100 m^2 at 5 mm is 4e6.
+MAX_CELLS = 50_000_000
+
+
 def _axes(region: Region, spacing: float) -> tuple[FloatArray, FloatArray]:
     e0, e1, n0, n1 = region
     if not (e1 > e0 and n1 > n0):
         raise ValueError(f"region {region} is empty: need east_min < east_max, north_min < ...")
     ne = max(1, math.ceil((e1 - e0) / spacing - 1e-9))
     nn = max(1, math.ceil((n1 - n0) / spacing - 1e-9))
+    if ne * nn > MAX_CELLS:
+        raise ValueError(
+            f"a {e1 - e0:.1f} m x {n1 - n0:.1f} m grid of {spacing * 1e3:g} mm cells has "
+            f"{ne * nn:.3g} cells (more than {MAX_CELLS:.0e}): split the survey, or the "
+            "positions have diverged"
+        )
     easting = e0 + (np.arange(ne, dtype=np.float64) + 0.5) * spacing
     northing = n0 + (np.arange(nn, dtype=np.float64) + 0.5) * spacing
     return np.asarray(easting, np.float64), np.asarray(northing, np.float64)

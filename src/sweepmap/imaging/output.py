@@ -17,9 +17,14 @@ from matplotlib.figure import Figure
 
 from sweepmap.types import NavTrajectory
 
-__all__ = ["plot_maps", "read_maps", "write_maps"]
+__all__ = ["MapsError", "plot_maps", "read_maps", "write_maps"]
 
 _BOOL_VARIABLES = ("mask", "filled")
+
+
+class MapsError(ValueError):
+    """A maps file that cannot be read; the message names the file and the problem."""
+
 _PANELS = (
     ("magnitude", "magnitude [V]", "viridis"),
     ("phase", "phase [rad]", "twilight"),
@@ -32,7 +37,8 @@ def write_maps(ds: xr.Dataset, path: str | Path) -> Path:
     """Write a map dataset to netCDF-4 (engine h5netcdf).
 
     Boolean variables are stored as int8 with a ``flag_meanings`` attribute (netCDF has no
-    boolean type); :func:`read_maps` restores them.
+    boolean type); :func:`read_maps` restores them. Every variable carries an HDF5
+    Fletcher-32 checksum, so that damaged data is an error on reading, not wrong maps.
 
     Parameters
     ----------
@@ -57,14 +63,42 @@ def write_maps(ds: xr.Dataset, path: str | Path) -> Path:
     for key, value in out.attrs.items():
         attrs[key] = int(value) if isinstance(value, bool | np.bool_) else value
     out.attrs = attrs
-    out.to_netcdf(path, engine="h5netcdf")
+    encoding = {name: {"fletcher32": True} for name in out.variables if out[name].size}
+    out.to_netcdf(path, engine="h5netcdf", encoding=encoding)
     return path
 
 
 def read_maps(path: str | Path) -> xr.Dataset:
-    """Read a map dataset written by :func:`write_maps` (loaded into memory)."""
-    with xr.open_dataset(Path(path), engine="h5netcdf") as ds:
-        out = ds.load()
+    """Read a map dataset written by :func:`write_maps` (loaded into memory).
+
+    Raises
+    ------
+    MapsError
+        Missing file, not netCDF-4/HDF5, damaged (a failed checksum, truncated), or without
+        the easting/northing grid (finite, strictly increasing cell centres).
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise MapsError(f"{path}: no such maps file")
+    try:
+        # h5py first: on a file that is not HDF5, h5netcdf leaves a half-built object that
+        # complains when it is garbage-collected
+        with h5py.File(path, "r") as f:
+            dict(f.attrs)  # damaged metadata fails here, before h5netcdf sees it
+            f.visititems(lambda _, obj: dict(obj.attrs) and None)
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            out = ds.load()
+    except (OSError, ValueError, KeyError, RuntimeError, TypeError, AttributeError) as exc:
+        # h5py reports damage as any of these (a bad checksum is a KeyError or OSError)
+        raise MapsError(f"{path}: not a readable maps file ({type(exc).__name__}: {exc})") from None
+    for axis in ("easting", "northing"):
+        if axis not in out.coords or out[axis].ndim != 1:
+            raise MapsError(f"{path}: no {axis} coordinate (docs/outputs.md maps.nc)")
+        values = np.asarray(out[axis].values, dtype=float)
+        if not np.all(np.isfinite(values)) or np.any(np.diff(values) <= 0):
+            raise MapsError(f"{path}: the {axis} cell centres are not finite and increasing")
     for name in _BOOL_VARIABLES:
         if name in out:
             attrs = {

@@ -89,6 +89,12 @@ Severity = Literal["error", "warning"]
 QUAT_NORM_TOLERANCE: Final = 0.01
 #: Truth quaternions are an error when their norm differs from 1 by more than this.
 TRUTH_QUAT_TOLERANCE: Final = 1e-6
+#: ``[site] altitude_m`` bounds [m]: the gravity and geomagnetic models hold near the ground
+#: (1e300 m overflows them).
+ALTITUDE_BOUNDS_M: Final = (-11_000.0, 100_000.0)
+#: Largest ``[head] diameter_m`` [m]: the head model cuts the windings into millimetre
+#: segments, and a 2 m head already takes seconds to build.
+MAX_HEAD_DIAMETER_M: Final = 2.0
 SIDES: Final = ("+x", "-x", "+y", "-y")
 CHORD_AXES: Final = ("x", "y")
 HEAD_KINDS: Final = ("double-d",)
@@ -194,6 +200,20 @@ class StreamInfo:
     ok: bool = True
 
 
+#: TOML integers are 64-bit (TOML 1.0); tomllib reads longer ones, which no float can hold.
+_TOML_INT_MAX: Final = 2**63 - 1
+
+
+def _too_long(value: object) -> bool:
+    """An integer outside the 64-bit range of TOML (``10**400`` would overflow a float)."""
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) > _TOML_INT_MAX
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _type_name(value: object) -> str:
     if isinstance(value, bool):
         return "a boolean"
@@ -253,6 +273,9 @@ class _Section:
         if isinstance(value, bool) or not isinstance(value, int | float):
             self.error(key, f"must be a number, not {_type_name(value)}")
             return None
+        if _too_long(value):
+            self.error(key, "integer too large: TOML integers are 64-bit")
+            return None
         x = float(value)
         if not math.isfinite(x):
             self.error(key, f"must be finite, not {x!r}")
@@ -272,6 +295,9 @@ class _Section:
             return None if default is _MISSING else cast(int | None, default)
         if isinstance(value, bool) or not isinstance(value, int):
             self.error(key, f"must be a whole number, not {_type_name(value)}")
+            return None
+        if _too_long(value):
+            self.error(key, "integer too large: TOML integers are 64-bit")
             return None
         if value <= 0:
             self.error(key, f"must be positive, not {value}")
@@ -311,7 +337,10 @@ class _Section:
         if (
             not isinstance(value, list)
             or len(value) != n
-            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
+            or any(
+                isinstance(v, bool) or not isinstance(v, int | float) or _too_long(v)
+                for v in value
+            )
         ):
             self.error(key, f"must be an array of {n} numbers, not {_type_name(value)}")
             return None
@@ -548,7 +577,7 @@ class SessionLoader:
         sec = _Section(self, top.file, "site", data, _SITE_KEYS)
         lat = sec.number("latitude_deg", bounds=(-90.0, 90.0))
         lon = sec.number("longitude_deg", bounds=(-180.0, 180.0))
-        alt = sec.number("altitude_m", 0.0)
+        alt = sec.number("altitude_m", 0.0, bounds=ALTITUDE_BOUNDS_M)
         date = sec.date("date")
         azimuth = sec.number("azimuth_deg", 0.0)
         sec.warn_unknown()
@@ -572,7 +601,9 @@ class SessionLoader:
             return None
         sec = _Section(self, top.file, "head", data, _HEAD_KEYS)
         kind = sec.string("kind", d.kind, HEAD_KINDS)
-        diameter = sec.number("diameter_m", d.diameter_m, positive=True)
+        diameter = sec.number(
+            "diameter_m", d.diameter_m, positive=True, bounds=(0.0, MAX_HEAD_DIAMETER_M)
+        )
         tx_turns = sec.integer("tx_turns", d.tx_turns)
         rx_turns = sec.integer("rx_turns", d.rx_turns)
         frequency = sec.number("frequency_hz", d.frequency_hz, positive=True)
@@ -669,12 +700,14 @@ class SessionLoader:
             pos = sec.vector("position_m", 3)
             direction = sec.vector("direction", 3)
             if direction is not None:
-                norm = float(np.linalg.norm(direction))
-                if norm == 0.0:
+                # scaled first: the norm of [1e308, 1e308, 0] overflows to inf
+                longest = float(np.max(np.abs(direction)))
+                if longest == 0.0:
                     sec.error("direction", "must not be the zero vector")
                     direction = None
                 else:
-                    direction = direction / norm
+                    direction = direction / longest
+                    direction = direction / float(np.linalg.norm(direction))
             sec.warn_unknown()
             if not sec.ok or pos is None or direction is None:
                 ok = False
@@ -771,7 +804,9 @@ class SessionLoader:
         for col, values in info.columns.items():
             if col == TIME:
                 continue
-            self._extend(checks.check_finite(values, file, col, allow_nan=nan_ok))
+            # NaN in range_<k> is no return; in mag_* a magnetometer reading that is missing
+            nan_here = nan_ok or col.startswith("mag_")
+            self._extend(checks.check_finite(values, file, col, allow_nan=nan_here))
             if saturation:
                 self._extend(checks.check_saturation(values, file, col))
         info.ok = self._errors() == errors_before
@@ -1103,12 +1138,17 @@ class SessionLoader:
         for key, value in doc.items():
             values = value if isinstance(value, list) else [value]
             if not values or not all(
-                isinstance(v, int | float) and not isinstance(v, bool) for v in values
+                isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and not _too_long(v)
+                and math.isfinite(v)
+                for v in values
             ):
                 self.add(
                     "warning",
                     file,
-                    f"{key} = {value!r} is not a number or a list of numbers; ignored",
+                    f"{key} = {_short(value)} is not a finite number or a list of finite "
+                    "numbers; ignored",
                     key,
                 )
                 continue

@@ -186,7 +186,9 @@ def column_as_float(table: pa.Table, name: str) -> FloatArray:
         or pa.types.is_decimal(kind)
         or pa.types.is_null(kind)
     ):
-        as_float = pc.cast(col, pa.float64())
+        # not Arrow's safe cast: it refuses integers beyond 2**53 (nanosecond stamps), which
+        # the format reads as the nearest float64
+        as_float = pc.cast(col, pa.float64(), safe=False)
         if as_float.null_count:
             as_float = pc.fill_null(as_float, np.nan)
         return np.asarray(as_float.to_numpy(), dtype=np.float64)

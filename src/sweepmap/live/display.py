@@ -37,7 +37,7 @@ def status_line(run: LiveRun) -> str:
     parts.append(f"|z|={abs(st.signal):.3f}V alarms={run.processor.alarm.count}")
     parts.append(
         f"frames rx={d.frames} badcrc={d.bad_crc} trunc={d.truncated} len={d.wrong_length} "
-        f"type={d.unknown_type} ooo={d.out_of_order} dropped={d.dropped}"
+        f"type={d.unknown_type} value={d.bad_value} ooo={d.out_of_order} dropped={d.dropped}"
     )
     if run.recorder is not None:
         ack = run.recorder.acked
@@ -86,8 +86,8 @@ def panel(run: LiveRun) -> Table:
     t.add_row(
         "frames",
         f"received {d.frames}, bad CRC {d.bad_crc}, truncated {d.truncated}, wrong length "
-        f"{d.wrong_length}, unknown type {d.unknown_type}, out of order {d.out_of_order}, "
-        f"dropped {d.dropped}",
+        f"{d.wrong_length}, unknown type {d.unknown_type}, not finite {d.bad_value}, "
+        f"out of order {d.out_of_order}, dropped {d.dropped}",
     )
     if run.recorder is not None:
         ack = run.recorder.acked

@@ -192,14 +192,21 @@ class Hello:
         if not isinstance(doc, dict) or not isinstance(doc.get("session_toml"), str):
             raise ValueError("hello payload has no 'session_toml' text")
         carriers = doc.get("carriers_hz", [])
-        if not isinstance(carriers, list) or not all(isinstance(c, (int, float)) for c in carriers):
-            raise ValueError("hello 'carriers_hz' must be a list of numbers")
+        if not isinstance(carriers, list) or not all(
+            isinstance(c, int | float)
+            and not isinstance(c, bool)
+            and math.isfinite(c)
+            and 0.5 <= c < 2**53
+            for c in carriers
+        ):
+            raise ValueError("hello 'carriers_hz' must be a list of positive finite frequencies")
+        if len({round(c) for c in carriers}) != len(carriers):
+            # the session's columns are re_<hz>, im_<hz> in whole Hz: they must not collide
+            raise ValueError("hello 'carriers_hz' must differ in whole Hz")
         markers = doc.get("markers_toml", "")
-        return cls(
-            doc["session_toml"],
-            markers if isinstance(markers, str) else "",
-            tuple(float(c) for c in carriers),
-        )
+        if not isinstance(markers, str):
+            raise ValueError("hello 'markers_toml' must be text")
+        return cls(doc["session_toml"], markers, tuple(float(c) for c in carriers))
 
 
 @dataclass(frozen=True)
@@ -234,6 +241,27 @@ def parse_range(frame: Frame) -> FloatArray:
     return np.frombuffer(frame.payload, "<f8").copy()
 
 
+def value_problem(frame: Frame) -> str | None:
+    """Why a data frame's numbers are unusable (None when they are fine).
+
+    The sample time must be finite, and so must every IMU and detector value; a range may be
+    NaN (no return) but not infinite (docs/session-format.md). The hello is checked by
+    :meth:`Hello.parse`.
+    """
+    if frame.msg_type == MSG_HELLO:
+        return None
+    if not math.isfinite(frame.time):
+        return f"sample time {frame.time!r} is not finite"
+    # struct and math, not numpy: a few floats per frame, and this runs on every frame
+    values = struct.unpack(f"<{len(frame.payload) // 8}d", frame.payload)
+    if all(map(math.isfinite, values)):
+        return None
+    for k, x in enumerate(values):
+        if math.isinf(x) or (math.isnan(x) and frame.msg_type != MSG_RANGE):
+            return f"value {x!r} at payload position {k} is not usable"
+    return None  # NaN ranges only: no return
+
+
 def payload_length_ok(msg_type: int, length: int) -> bool:
     """Whether ``length`` is a valid payload length for ``msg_type``."""
     if msg_type == MSG_IMU:
@@ -261,6 +289,8 @@ class DecoderStats:
     wrong_length : int -- a payload length that is not valid for the message type, or a
         datagram longer than its frame.
     unknown_type : int -- a message type or version this decoder does not know.
+    bad_value : int -- a frame whose CRC is valid but whose sample time or values are not
+        finite (a range may be NaN: no return); see :func:`value_problem`.
     out_of_order : int -- a sequence number at or before the last accepted one of its stream
         (a duplicate or a late frame): skipped.
     dropped : int -- frames missing between accepted sequence numbers (gaps), all streams.
@@ -274,6 +304,7 @@ class DecoderStats:
     truncated: int = 0
     wrong_length: int = 0
     unknown_type: int = 0
+    bad_value: int = 0
     out_of_order: int = 0
     dropped: int = 0
     dropped_per_stream: dict[str, int] = field(default_factory=dict)
@@ -281,8 +312,10 @@ class DecoderStats:
 
     @property
     def malformed(self) -> int:
-        """Frames skipped as malformed (CRC, truncated, length, type)."""
-        return self.bad_crc + self.truncated + self.wrong_length + self.unknown_type
+        """Frames skipped as malformed (CRC, truncated, length, type, values)."""
+        return (
+            self.bad_crc + self.truncated + self.wrong_length + self.unknown_type + self.bad_value
+        )
 
 
 class Decoder:
@@ -441,6 +474,11 @@ class Decoder:
             raw = bytes(buf[:total])
             del buf[:total]
             frame = Frame(mtype, seq, t, sent, raw[HEADER_SIZE : total - CRC_SIZE], raw, now)
+            problem = value_problem(frame)
+            if problem is not None:
+                self.stats.bad_value += 1
+                self._say(f"skipped a {STREAM_NAMES[mtype]} frame seq {seq}: {problem}")
+                continue
             if self._sequence_ok(frame):
                 out.append(frame)
         if final and self._buf:

@@ -200,7 +200,12 @@ class StreamReport:
     first_seq, last_seq : int -- the range recovered (-1 when none).
     gaps : list of (int, int) -- ``(first missing seq, count)`` inside that range.
     duplicates : int -- frames recorded more than once (kept once).
-    bad_payloads : int -- frames whose payload does not parse (left out).
+    bad_payloads : int -- frames whose payload does not parse, or whose time or values are
+        not finite (:func:`sweepmap.live.protocol.value_problem`): left out.
+    time_reversals : int -- frames whose sample time is before that of the frame preceding
+        them in sequence order: the samples are sorted by time.
+    repeated_times : int -- frames whose sample time equals an earlier one's: the first is
+        kept.
     """
 
     frames: int = 0
@@ -209,6 +214,8 @@ class StreamReport:
     gaps: list[tuple[int, int]] = field(default_factory=list)
     duplicates: int = 0
     bad_payloads: int = 0
+    time_reversals: int = 0
+    repeated_times: int = 0
 
     @property
     def missing(self) -> int:
@@ -257,7 +264,17 @@ class RecoverReport:
                 f"{s.missing} missing"
                 + (f" ({gaps}{more})" if s.gaps else "")
                 + (f", {s.duplicates} duplicates" if s.duplicates else "")
-                + (f", {s.bad_payloads} unparseable" if s.bad_payloads else "")
+                + (f", {s.bad_payloads} unparseable or not finite" if s.bad_payloads else "")
+                + (
+                    f", {s.time_reversals} back in time (sorted by time)"
+                    if s.time_reversals
+                    else ""
+                )
+                + (
+                    f", {s.repeated_times} repeated times (first kept)"
+                    if s.repeated_times
+                    else ""
+                )
             )
         return out
 
@@ -384,8 +401,14 @@ def collect(records: list[tuple[int, int, pr.Frame]], report: RecoverReport) -> 
         rep.frames = len(seqs)
         rep.first_seq, rep.last_seq = seqs[0], seqs[-1]
         rep.gaps = _gaps(seqs)
+        times = []
         for s in seqs:
             f = frames[s]
+            if pr.value_problem(f) is not None:
+                rep.bad_payloads += 1
+                continue
+            if mtype != pr.MSG_HELLO:
+                times.append(f.time)
             if mtype == pr.MSG_HELLO:
                 if hello is None:
                     try:
@@ -399,6 +422,9 @@ def collect(records: list[tuple[int, int, pr.Frame]], report: RecoverReport) -> 
                 det.append((f.time, sig, car))
             else:
                 rng.append((f.time, pr.parse_range(f)))
+        t = np.asarray(times, float)
+        rep.time_reversals = int(np.count_nonzero(np.diff(t) < 0))
+        rep.repeated_times = int(np.count_nonzero(np.diff(np.sort(t)) == 0))
     imu.sort(key=lambda s: s.time)
     det.sort(key=lambda d: d[0])
     rng.sort(key=lambda r: r[0])

@@ -27,7 +27,7 @@ ComplexArray = NDArray[np.complex128]
 GRID_CHANNELS = 8
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _coupling(
     tau: Any,
     v: float,
@@ -154,7 +154,7 @@ def grid_imprint(
 # --------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _pose_eval(
     pos: Any,
     rot: Any,
@@ -308,7 +308,7 @@ def _pose_eval(
 N_MOTION_PARAMS = 7
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _project_inplace(q: Any, x: Any, n: int) -> None:  # pragma: no cover - compiled
     """``x[:n] -= Q Q^T x[:n]`` for a real orthonormal ``Q`` (n, B) and complex ``x``."""
     for b in range(q.shape[1]):
@@ -379,7 +379,7 @@ def _solve_small(a: Any, b: Any, x: Any) -> None:  # pragma: no cover - compiled
         x[r] = s / a[r, r]
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _model_and_cost(
     theta: Any,
     tau: Any,
@@ -428,7 +428,7 @@ def _model_and_cost(
     return cost
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _jacobian(
     theta: Any, tau: Any, m: Any, g: Any, q: Any, sigma: float, cols: Any
 ) -> None:  # pragma: no cover - compiled
@@ -451,7 +451,7 @@ def _jacobian(
             col[i] = -(col[i] / sigma)
 
 
-@numba.njit(cache=True, fastmath=True, nogil=True)
+@numba.njit(cache=True, nogil=True)
 def _normal_matrix(cols: Any, pw: Any, h: Any) -> None:  # pragma: no cover - compiled
     """``h = Re(J^H J) + diag(pw^2)`` (the Gauss-Newton information, priors included)."""
     n = cols.shape[0]

@@ -206,7 +206,7 @@ def read_recording(path: str | Path) -> Recording:
         raise RecordingError(f"{path}: no such recording file")
     try:
         table = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as exc:
+    except (pa.ArrowException, OSError) as exc:
         raise RecordingError(f"{path}: not a readable Parquet file ({exc})") from None
     missing = [c for c in COLUMNS if c not in table.column_names]
     if missing:
@@ -222,31 +222,21 @@ def read_recording(path: str | Path) -> Recording:
         head = json.loads(meta[METADATA_KEY])
     except json.JSONDecodeError as exc:
         raise RecordingError(f"{path}: the metadata is not JSON ({exc})") from None
+    if not isinstance(head, dict):
+        raise RecordingError(f"{path}: the metadata is not a JSON object")
     if head.get("format") != FORMAT:
         raise RecordingError(f"{path}: format {head.get('format')!r}, expected {FORMAT!r}")
     try:
-        wf = head["waveform"]
-        adc = head["adc"]
-        fs = float(head["sample_rate_hz"])
-        bits = int(adc["bits"])
-        full_scale = float(adc["full_scale_v"])
-        kwargs: dict[str, Any] = {
-            "sample_rate_hz": fs,
-            "waveform_kind": str(wf["kind"]),
-            "waveform_params": dict(wf.get("params", {})),
-            "carriers_hz": np.asarray(wf["carriers_hz"], dtype=float),
-            "period_s": float(wf["period_s"]),
-            "tx_transimpedance_ohm": float(head["tx_transimpedance_ohm"]),
-            "rx_gain": float(head["rx_gain"]),
-            "adc_bits": bits,
-            "adc_full_scale_v": full_scale,
-            "time0_s": float(head.get("time0_s", 0.0)),
-            "air_reference": head.get("air_reference"),
-            "info": dict(head.get("info") or {}),
-        }
+        kwargs = _parse_header(head)
     except (KeyError, TypeError, ValueError) as exc:
-        raise RecordingError(f"{path}: metadata field missing or malformed: {exc}") from None
+        text = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise RecordingError(f"{path}: metadata field missing or malformed: {text}") from None
+    fs, bits, full_scale = kwargs["sample_rate_hz"], kwargs["adc_bits"], kwargs["adc_full_scale_v"]
+    if not (fs > 0 and full_scale > 0):
+        raise RecordingError(f"{path}: sample_rate_hz and adc full_scale_v must be positive")
     lsb = 2.0 * full_scale / 2.0**bits
+    if not (lsb > 0 and math.isfinite(lsb)):
+        raise RecordingError(f"{path}: the ADC scale 2 full_scale / 2^bits = {lsb!r} V is unusable")
     chans = {}
     for name in ("tx", "rx"):
         col = table.column(name)
@@ -257,7 +247,10 @@ def read_recording(path: str | Path) -> Recording:
             chans[name] = x.astype(float)
         else:
             raise RecordingError(f"{path}: column {name} has type {col.type}, not numeric")
-    t = table.column("time").to_numpy().astype(float)
+    time_col = table.column("time")
+    if not (pa.types.is_integer(time_col.type) or pa.types.is_floating(time_col.type)):
+        raise RecordingError(f"{path}: column time has type {time_col.type}, not numeric")
+    t = time_col.to_numpy().astype(float)
     if t.size > 1:
         dt = np.diff(t)
         if not np.all(np.isfinite(t)) or np.any(dt <= 0):
@@ -274,6 +267,63 @@ def read_recording(path: str | Path) -> Recording:
         return Recording(tx=chans["tx"], rx=chans["rx"], **kwargs)
     except RecordingError as exc:
         raise RecordingError(f"{path}: {exc}") from None
+
+
+def _number(obj: dict[str, Any], key: str, default: float | None = None) -> float:
+    """``obj[key]`` as a finite float; TypeError/ValueError/KeyError naming ``key``."""
+    if key not in obj and default is not None:
+        return default
+    value = obj[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"{key} = {str(value)[:40]!r} is not a number")
+    if isinstance(value, int) and abs(value) > 2**63:
+        raise ValueError(f"{key} is too large")
+    if not math.isfinite(value):
+        raise ValueError(f"{key} = {value!r} is not finite")
+    return float(value)
+
+
+def _table(obj: dict[str, Any], key: str) -> dict[str, Any]:
+    value = obj[key]
+    if not isinstance(value, dict):
+        raise TypeError(f"{key} is not a JSON object")
+    return value
+
+
+def _parse_header(head: dict[str, Any]) -> dict[str, Any]:
+    """The :class:`Recording` fields of the JSON header, each checked for its type."""
+    wf, adc = _table(head, "waveform"), _table(head, "adc")
+    bits = adc["bits"]
+    if isinstance(bits, bool) or not isinstance(bits, int) or not 2 <= bits <= 32:
+        raise ValueError(f"adc_bits must be an integer in 2..32, got {str(bits)[:40]!r}")
+    carriers = wf["carriers_hz"]
+    if not isinstance(carriers, list):
+        raise TypeError("carriers_hz is not a list")
+    params = wf.get("params", {})
+    if not isinstance(params, dict):
+        raise TypeError("waveform params is not a JSON object")
+    if not isinstance(wf["kind"], str):
+        raise TypeError("waveform kind is not a string")
+    air = head.get("air_reference")
+    if air is not None and not isinstance(air, str):
+        raise TypeError("air_reference is not a string")
+    info = head.get("info") or {}
+    if not isinstance(info, dict):
+        raise TypeError("info is not a JSON object")
+    return {
+        "sample_rate_hz": _number(head, "sample_rate_hz"),
+        "waveform_kind": wf["kind"],
+        "waveform_params": dict(params),
+        "carriers_hz": np.asarray([_number({"carriers_hz": c}, "carriers_hz") for c in carriers]),
+        "period_s": _number(wf, "period_s"),
+        "tx_transimpedance_ohm": _number(head, "tx_transimpedance_ohm"),
+        "rx_gain": _number(head, "rx_gain"),
+        "adc_bits": bits,
+        "adc_full_scale_v": _number(adc, "full_scale_v"),
+        "time0_s": _number(head, "time0_s", 0.0),
+        "air_reference": air,
+        "info": dict(info),
+    }
 
 
 def resolve_air_reference(rec: Recording, path: str | Path) -> Path | None:

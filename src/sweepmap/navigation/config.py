@@ -102,6 +102,15 @@ class NavigationConfig:
     mag_dip_tolerance : float, rad -- reject when the dip deviates by more than this.
     smoother_chunk : int -- epochs per chunk of the fixed-interval smoother (memory ~
         chunk x 3 x 16 x 16 float64).
+    gap_acc_sd : float, m/s^2 -- across an IMU gap (a step longer than 1.5 sample periods:
+        a dropout, a slow stream, or samples :mod:`~sweepmap.navigation.screen` left out)
+        the motion is
+        unknown: an acceleration of this sigma per axis enters the covariance (a hand-swept
+        head: about 1 m sweeps at 0.5-1 Hz, 2-5 m/s^2).
+    gap_rate_sd : float, rad/s -- the same for the rotation rate.
+    gap_time_scale_s : float, s -- a gap this short against the motion is bridged well by
+        its end points: the gap variances scale as ``min(1, (h / scale)^2)^2`` (a quarter of
+        a 1 Hz sweep; the interpolation error of smooth motion grows as h^2).
     """
 
     acc_noise_density: float = 0.0049
@@ -152,6 +161,9 @@ class NavigationConfig:
     mag_field_tolerance: float = 0.02
     mag_dip_tolerance: float = 0.02
     smoother_chunk: int = 512
+    gap_acc_sd: float = 3.0
+    gap_rate_sd: float = 1.0
+    gap_time_scale_s: float = 0.25
 
     def gate_of(self, source: str) -> float:
         """The innovation gate [sigma] of ``source``."""

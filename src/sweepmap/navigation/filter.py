@@ -60,9 +60,10 @@ NX = 16
 # row status codes
 NOT_USED, REJECTED, FUSED, RESET = -1, 0, 1, 2
 MAX_RESETS = 10000
-#: LLVM may reassociate and contract (FMA) the smoother's dense 16 x 16 products so that it
-#: vectorises them; no NaN/inf assumptions (the gates and checks stay exact)
-_FAST = {"reassoc", "contract"}
+# No fastmath anywhere in sweepmap's kernels: with it, a kernel compiled in the running
+# process and the same kernel loaded from numba's cache can differ in the last bits (LLVM
+# reassociates differently), so a run's outputs would depend on the cache
+# (docs/golden.md). Exact IEEE arithmetic keeps every run reproducible.
 
 
 @njit(cache=True)
@@ -133,16 +134,72 @@ def _innovation_variance(  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _fuse(p, dx, ph, innov, s):  # type: ignore[no-untyped-def]
-    """Scalar Kalman update in place with ``ph = P h``: dx += ph innov / s, P -= ph ph^T / s
-    (the symmetric form; exactly symmetric since ph_i ph_j = ph_j ph_i)."""
+def _fuse(p, dx, h, ph, innov, s, r):  # type: ignore[no-untyped-def]
+    """Scalar Kalman update in place, the covariance in Joseph form.
+
+    Parameters
+    ----------
+    p : (16, 16) float
+        Error-state covariance P, symmetric; overwritten with P+ (exactly symmetric: only its
+        upper triangle is read, both triangles are written).
+    dx : (16,) float
+        Accumulated error-state correction of the epoch; ``dx += k innov``.
+    h : (16,) float
+        The row's Jacobian.
+    ph : (16,) float
+        ``P h`` (from :func:`_innovation_variance`).
+    innov : float
+        Innovation ``z - h(x) - h dx``, in the row's unit.
+    s : float
+        Innovation variance ``h^T P h + r`` as :func:`_innovation_variance` computed it; it
+        makes the gain ``k = ph / s``.
+    r : float
+        Measurement variance of the row, in the row's unit squared.
+
+    Notes
+    -----
+    The Joseph form ``P+ = (I - k h^T) P (I - k h^T)^T + r k k^T`` expands, for a scalar
+    measurement, to the O(n^2) update::
+
+        P+_ij = P_ij - k_i ph_j - ph_i k_j + k_i k_j (h^T P h + r)
+
+    with ``h^T P h`` evaluated here from ``ph``, not taken from ``s``. For the optimal gain
+    it equals the short form ``P - ph ph^T / s``, but it is a congruence of P plus a
+    positive semi-definite term for *any* gain, so an error in k reaches P+ only to second
+    order. In the short form it enters to first order, and when a very precise measurement
+    nearly cancels a variance a relative error of ``r / s`` in the gain (1e-14 for a
+    measurement 1e7 times more precise than the prior in sd) already makes P+ indefinite
+    (Bucy & Joseph 1968, *Filtering for Stochastic Processes with Applications to
+    Guidance*; Grewal & Andrews, *Kalman Filtering: Theory and Practice*, chapter
+    "Implementation Methods", the Joseph-stabilised form). Each entry is computed once for
+    ``j >= i`` and mirrored, so P+ is exactly symmetric; the former loop
+    (``P_ij -= (ph_i / s) ph_j`` over all i, j) left the triangles different in their last
+    bits, and the epoch's later rows were fused against that until the end-of-epoch
+    symmetrisation. Float64 round-off in P itself remains: an eigenvalue of P+ smaller than
+    about ``n eps ||P||`` may still come out slightly negative, which only a square-root
+    (Cholesky or UD) filter rules out (tests/test_navigation_numerics.py). PX4 EKF2 takes
+    another route: the short form, then a floor on the variances and a symmetrisation.
+
+    The cost is about that of the short form (136 entries of five products instead of 256 of
+    one), and the result depends only on the inputs, so the smoother's replay of a chunk
+    reproduces the first pass bit for bit.
+    """
     g = innov / s
     for i in range(NX):
         dx[i] += ph[i] * g
+    hph = 0.0
     for i in range(NX):
-        ki = ph[i] / s
-        for j in range(NX):
-            p[i, j] -= ki * ph[j]
+        hph += h[i] * ph[i]
+    c = hph + r
+    inv_s = 1.0 / s
+    for i in range(NX):
+        phi = ph[i]
+        ki = phi * inv_s
+        for j in range(i, NX):
+            kj = ph[j] * inv_s
+            v = p[i, j] - ki * ph[j] - phi * kj + ki * kj * c
+            p[i, j] = v
+            p[j, i] = v
 
 
 @njit(cache=True)
@@ -280,7 +337,8 @@ def _predict(  # type: ignore[no-untyped-def]
     else:
         _phi_rows(p, h, fs, r, phi15)
     _phi_cols(p, h, fs, r, phi15)
-    # process noise: qc = (acc N^2 (3), gyro N^2 (3), acc bias q (3), gyro bias q (3), sd_g^2)
+    # process noise: qc = (acc N^2 (3), gyro N^2 (3), acc bias q (3), gyro bias q (3), sd_g^2,
+    # gap step [s], gap acceleration variance, gap rate variance, gap time scale [s])
     for i in range(3):
         for j in range(3):
             qv = 0.0
@@ -293,6 +351,21 @@ def _predict(  # type: ignore[no-untyped-def]
         p[9 + i, 9 + i] += qc[6 + i] * h
         p[12 + i, 12 + i] += qc[9 + i] * h
     p[15, 15] += qc[12] * (1.0 - phi15**2)
+    if h > qc[13]:
+        # an IMU gap (a dropout or samples screened out): the motion inside it is partly
+        # unknown. An unknown constant acceleration a ~ N(0, qa) per axis over the gap moves
+        # the velocity by a h and the position by a h^2 / 2; an unknown rate ~ N(0, qw) turns
+        # the attitude by w h. A gap short against the sweep's time scale qc[16] is bridged
+        # well by the end points (the interpolation error grows as h^2 below it), so the
+        # variances are scaled by min(1, (h / qc[16])^2)^2 (docs/reliability.md, "IMU gaps").
+        short = min(1.0, (h / qc[16]) ** 2) ** 2
+        qa, qw = qc[14] * short, qc[15] * short
+        for i in range(3):
+            p[i, i] += qa * h**4 / 4.0
+            p[i, 3 + i] += qa * h**3 / 2.0
+            p[3 + i, i] += qa * h**3 / 2.0
+            p[3 + i, 3 + i] += qa * h**2
+            p[6 + i, 6 + i] += qw * h**2
     _symmetrise(p)
     midpoint_weights_into(t, k - 1, wts)
     strapdown_step_inplace(x, gyro, acc, k, wts, h, g_n, w_ie)
@@ -431,11 +504,22 @@ def run_filter(  # type: ignore[no-untyped-def]
                         p[i, :] = 0.0
                         p[:, i] = 0.0
                         p[i, i] = max(var, 1e-12)
+                    if kind == KIND_POSITION:
+                        # the fixes stayed rejected because the state drifted beyond its
+                        # covariance: the drift over the timeout (the least time since the
+                        # last fused fix; a constant, so the smoother's replay is identical)
+                        # is unexplained velocity (var / dt^2) and accelerometer bias
+                        # (4 var / dt^4) error too, so those variances reopen with it
+                        span = max(timeouts[src], 1.0)
+                        for i in range(3, 5):
+                            p[i, i] += var / span**2
+                        for i in range(9, 11):
+                            p[i, i] += 4.0 * var / span**4
             if decision == RESET or decision == FUSED:
                 for j in range(ri, g_end):
                     innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
                     innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
-                    _fuse(p, dx, ph, innov, s)
+                    _fuse(p, dx, hrow, ph, innov, s, m_r[j])
                 last_fused[src] = t[k]
                 if kind == KIND_RANGE:
                     dist_last[int(m_par[ri, 6])] = dist
@@ -465,7 +549,7 @@ def run_filter(  # type: ignore[no-untyped-def]
     return ri
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def _inverse_spd(pm, lo, li, scale, out):  # type: ignore[no-untyped-def]
     """``out <- inv(P-)`` of a symmetric positive-definite 16 x 16 matrix: Cholesky of the
     diagonally scaled ``D P- D`` (D = diag(P-)^-1/2: unit diagonal, so the states' very
@@ -501,7 +585,7 @@ def _inverse_spd(pm, lo, li, scale, out):  # type: ignore[no-untyped-def]
             out[i, j] *= scale[i] * scale[j]
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True)
 def smooth_chunk(  # type: ignore[no-untyped-def]
     k_begin,
     k_end,

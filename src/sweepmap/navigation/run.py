@@ -24,6 +24,7 @@ from sweepmap.navigation.aiding.rows import Rows, concatenate
 from sweepmap.navigation.aiding.static import detect_static, static_control
 from sweepmap.navigation.aiding.turns import turn_control
 from sweepmap.navigation.config import SOURCES, NavigationConfig
+from sweepmap.navigation.screen import screen_imu
 from sweepmap.navigation.strapdown import N_ERROR, N_NOMINAL
 from sweepmap.physics import earth
 from sweepmap.types import (
@@ -50,10 +51,12 @@ class Prepared:
     ----------
     time : (N,) s; gyro_b, acc_b : (N, 3) calibrated body-axis samples.
     gravity_n, earth_rate_n, lever_b : (3,)
-    qc : (13,) process-noise densities; corr_len : float, m.
+    qc : (17,) process-noise densities and the gap terms; corr_len : float, m.
     x0 : (17,) initial nominal state; p0 : (16, 16) its covariance.
     rows : Rows; gates, timeouts : (S,) per source.
     static : (N,) bool; turns : (K,) s.
+    imu_rejected : tuple of (t_start, t_end, reason) -- IMU samples left out
+        (:func:`sweepmap.navigation.screen.screen_imu`); ``time`` lacks them.
     """
 
     time: FloatArray
@@ -71,6 +74,7 @@ class Prepared:
     timeouts: FloatArray
     static: np.ndarray
     turns: FloatArray
+    imu_rejected: tuple[tuple[float, float, str], ...] = ()
 
 
 def noise_parameters(calibration: Calibration | None, config: NavigationConfig) -> NoiseParameters:
@@ -99,10 +103,18 @@ def prepare(
     imu = apply_calibration(session.imu, calibration) if calibration is not None else session.imu
     cfg_imu = session.config.imu
     r_bi = rotations.as_matrix(cfg_imu.quat_bi)
-    time = np.ascontiguousarray(imu.time, dtype=float)
-    gyro_b = np.ascontiguousarray(imu.gyro_i @ r_bi.T)
-    acc_b = np.ascontiguousarray(imu.acc_i @ r_bi.T)
-    mag_b = None if imu.mag_i is None else np.ascontiguousarray(imu.mag_i @ r_bi.T)
+    # clipped, frozen or garbage samples are left out: the filter bridges them as a gap
+    screen = screen_imu(session.imu.time, session.imu.acc_i, session.imu.gyro_i)
+    keep = screen.valid
+    if keep.sum() < 2:
+        raise ValueError(
+            f"navigation: {screen.n_invalid} of {keep.size} IMU samples are unusable "
+            f"({', '.join(f'{k} {v}' for k, v in screen.counts.items() if v)})"
+        )
+    time = np.ascontiguousarray(imu.time[keep], dtype=float)
+    gyro_b = np.ascontiguousarray(imu.gyro_i[keep] @ r_bi.T)
+    acc_b = np.ascontiguousarray(imu.acc_i[keep] @ r_bi.T)
+    mag_b = None if imu.mag_i is None else np.ascontiguousarray(imu.mag_i[keep] @ r_bi.T)
     lever_b = np.asarray(cfg_imu.lever_arm_b, float)
     site = session.config.site
     lat = site.latitude if site is not None else math.radians(45.0)
@@ -133,6 +145,7 @@ def prepare(
             2.0 * noise.acc_bias_instability**2 / config.bias_correlation_s,
             2.0 * noise.gyro_bias_instability**2 / config.bias_correlation_s,
             [config.ground_roughness_sd**2],
+            [1.5 / fs, config.gap_acc_sd**2, config.gap_rate_sd**2, config.gap_time_scale_s],
         ]
     )
 
@@ -150,10 +163,13 @@ def prepare(
     acc_bias_sd = config.acc_bias_sd * (1.0 if calibrated else 2.0)
     gyro_bias_sd = config.gyro_bias_sd * (1.0 if calibrated else 2.0)
     g = float(np.linalg.norm(g_n))
-    if mag_b is not None and field_n is not None and config.use_magnetometer and site is not None:
+    mag_mean = None
+    if mag_b is not None and config.use_magnetometer and np.isfinite(mag_b[sl]).all(axis=1).any():
+        mag_mean = np.nanmean(mag_b[sl], axis=0)  # a magnetometer may drop out (NaN)
+    if mag_mean is not None and field_n is not None and site is not None:
         al = initial_alignment(
             acc_mean,
-            mag_b[sl].mean(axis=0),
+            mag_mean,
             site,
             declination=earth.declination(field_n),
             acc_sd=acc_sd / math.sqrt(n_mean),
@@ -231,6 +247,7 @@ def prepare(
         timeouts,
         static,
         turns,
+        screen.intervals,
     )
 
 
@@ -514,4 +531,5 @@ def navigate(
         resets=resets,
         static=np.asarray(prep.static, bool),
         turns=prep.turns,
+        imu_rejected=prep.imu_rejected,
     )

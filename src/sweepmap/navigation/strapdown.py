@@ -207,9 +207,10 @@ def strapdown_step(
 def midpoint_weights(time: FloatArray, k: int) -> FloatArray:
     """(4,) weights of samples k-1, k, k+1, k+2 for the value at the middle of interval
     (k, k+1): cubic Lagrange interpolation on the actual time stamps, or linear (0.5, 0.5) at
-    the ends of the log (numba). The cubic keeps the interpolation error at O(h^4): linear
-    interpolation leaves a bias of ``h^2 / 12`` times the rate's second derivative, which
-    integrates into a ~1e-5 rad attitude error and a mm-level drift in 10 s of sweeps."""
+    the ends of the log and across a gap (steps differing by more than 1.5x) (numba). The
+    cubic keeps the interpolation error at O(h^4): linear interpolation leaves a bias of
+    ``h^2 / 12`` times the rate's second derivative, which integrates into a ~1e-5 rad
+    attitude error and a mm-level drift in 10 s of sweeps."""
     out = np.zeros(4)
     midpoint_weights_into(time, k, out)
     return out
@@ -220,6 +221,17 @@ def midpoint_weights_into(time: FloatArray, k: int, out: FloatArray) -> None:
     """:func:`midpoint_weights` into a (4,) buffer (numba, no temporaries)."""
     n = len(time)
     if k < 1 or k + 2 >= n:
+        out[0] = 0.0
+        out[1] = 0.5
+        out[2] = 0.5
+        out[3] = 0.0
+        return
+    h0 = time[k] - time[k - 1]
+    h1 = time[k + 1] - time[k]
+    h2 = time[k + 2] - time[k + 1]
+    if max(h0, h1, h2) > 1.5 * min(h0, h1, h2):
+        # across an IMU gap a cubic through the neighbours extrapolates wildly: take the
+        # interval's own end points
         out[0] = 0.0
         out[1] = 0.5
         out[2] = 0.5

@@ -412,7 +412,7 @@ def _bs_numba_impl(
 
 _bs_kernel: Any
 if _HAVE_NUMBA:
-    _bs_kernel = _numba.njit(cache=True, fastmath=True, nogil=True, error_model="numpy")(
+    _bs_kernel = _numba.njit(cache=True, nogil=True, error_model="numpy")(
         _bs_numba_impl
     )
 else:  # pragma: no cover

@@ -191,7 +191,7 @@ def _image_kernel_impl(
 
 _image_kernel: Any
 if _HAVE_NUMBA:
-    _image_kernel = _numba.njit(cache=True, fastmath=True, nogil=True)(_image_kernel_impl)
+    _image_kernel = _numba.njit(cache=True, nogil=True)(_image_kernel_impl)
 else:  # pragma: no cover
     _image_kernel = _image_kernel_numpy
 

@@ -23,10 +23,22 @@ TRAJECTORY_CSV = "trajectory.csv"
 MARKER_FIXES_CSV = "marker_fixes.csv"
 NAV_STATUS_CSV = "nav_status.csv"
 TARGETS_CSV = "targets.csv"
+CANNOT_ANALYSE_CSV = "cannot_analyse.csv"
 MAPS_NC = "maps.nc"
 MARKER_PLOTS = "markers/detection_*.png"
 #: The map variables of maps.nc the report shows, with their units.
 MAP_VARIABLES = {"magnitude": "V", "phase": "rad", "re": "V", "im": "V"}
+
+
+def read_problem_areas(out_dir: Path) -> list[dict[str, Any]] | None:
+    """The rows of cannot_analyse.csv (:func:`sweepmap.imaging.quality.read_areas`), [] when
+    the file is absent, None when it cannot be read."""
+    from sweepmap.imaging.quality import read_areas
+
+    try:
+        return read_areas(Path(out_dir) / CANNOT_ANALYSE_CSV)
+    except (OSError, ValueError):
+        return None
 
 
 def read_run(out_dir: Path) -> dict[str, Any] | None:

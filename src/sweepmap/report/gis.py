@@ -42,6 +42,7 @@ from sweepmap.report._inputs import (
     column,
     grid_spacing,
     read_maps,
+    read_problem_areas,
     read_table,
 )
 from sweepmap.types import FloatArray, SiteConfig
@@ -294,7 +295,8 @@ def write_gis(out_dir: Path, site: SiteConfig | None) -> list[str]:
     Files (each only when its input exists): ``targets.gpkg`` with layers ``targets`` (the
     dig list, points), ``marker_fixes`` (points), ``trajectory`` (a line string sampled every
     ``TRAJECTORY_LINE_DT``), ``trajectory_points`` (every ``TRAJECTORY_POINTS_DT``, with
-    time and 1-sigma) and ``covered_area`` (polygons of the maps' mask);
+    time and 1-sigma), ``covered_area`` (polygons of the maps' mask) and ``cannot_analyse``
+    (the areas of ``cannot_analyse.csv``, polygons with their reason);
     ``targets.geojson`` (RFC 7946, WGS 84), ``targets_wgs84.csv``, ``targets.kml`` and
     ``maps_<variable>.tif`` (GeoTIFF, local projection, NaN outside the mask).
 
@@ -391,6 +393,29 @@ def write_gis(out_dir: Path, site: SiteConfig | None) -> list[str]:
             geometry_type="Point",
         )
         gpkg_layers += 2
+
+    areas = read_problem_areas(out_dir)
+    if areas:
+        import shapely
+
+        def to_lonlat(xy: FloatArray) -> FloatArray:
+            lon, lat = _lonlat_deg(proj, xy[:, 0], xy[:, 1])
+            return np.column_stack([lon, lat])
+
+        write_layer(
+            gpd.GeoDataFrame(
+                {
+                    k: [a[k] for a in areas]
+                    for k in ("area_id", "reason", "area_m2", "n_samples", "t_start", "t_end")
+                },
+                geometry=[shapely.transform(a["polygon"], to_lonlat) for a in areas],
+                crs="EPSG:4326",
+            ),
+            gpkg,
+            "cannot_analyse",
+            promote_to_multi=True,
+        )
+        gpkg_layers += 1
 
     maps = read_maps(out_dir)
     if maps is not None:

@@ -22,7 +22,8 @@ import xarray as xr
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
-from matplotlib.patches import Ellipse
+from matplotlib.patches import Ellipse, PathPatch
+from matplotlib.path import Path as MplPath
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
@@ -37,6 +38,7 @@ from sweepmap.report._inputs import (
     grid_spacing,
     marker_plots,
     read_maps,
+    read_problem_areas,
     read_run,
     read_table,
 )
@@ -227,12 +229,39 @@ def _summary(run: dict[str, Any] | None) -> str:
     return "\n".join(parts)
 
 
+def _draw_areas(ax: Any, areas: list[dict[str, Any]] | None) -> None:
+    """The cannot-analyse areas as grey hatched outlines, labelled with their ids."""
+    for k, a in enumerate(areas or []):
+        poly = a["polygon"]
+        for part in getattr(poly, "geoms", [poly]):
+            rings = [np.asarray(part.exterior.coords)] + [
+                np.asarray(r.coords) for r in part.interiors
+            ]
+            verts = np.concatenate(rings)
+            codes = np.concatenate(
+                [[MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2) + [MplPath.CLOSEPOLY]
+                 for r in rings]
+            )
+            ax.add_patch(
+                PathPatch(
+                    MplPath(verts, codes),
+                    facecolor="none",
+                    edgecolor="#555555",
+                    hatch="///",
+                    lw=1.0,
+                    label="cannot analyse" if k == 0 and part is poly else None,
+                )
+            )
+        ax.annotate(str(a["area_id"]), (a["easting"], a["northing"]), color="#333333", fontsize=9)
+
+
 def _trajectory_plot(
     traj: pd.DataFrame | None,
     maps: xr.Dataset | None,
     fixes: pd.DataFrame | None,
     targets: pd.DataFrame | None,
     truth: Truth | None,
+    areas: list[dict[str, Any]] | None = None,
 ) -> str:
     if traj is None:
         return _na("The trajectory", "trajectory.csv is missing")
@@ -275,6 +304,9 @@ def _trajectory_plot(
         ax.plot(
             column(fixes, "easting"), column(fixes, "northing"), "b^", ms=5, label="marker fixes"
         )
+    _draw_areas(ax, areas)
+    if targets is not None and "area_m2" in targets:
+        targets = targets[~np.isfinite(column(targets, "area_m2"))]  # drawn as areas
     if targets is not None and len(targets):
         te, tn = column(targets, "easting"), column(targets, "northing")
         ax.plot(te, tn, "+", color="magenta", ms=11, mew=2, label="targets")
@@ -420,6 +452,45 @@ def _height_speed(traj: pd.DataFrame | None) -> str:
     return _img(_fig_uri(fig), "head height and speed histograms")
 
 
+def _cannot_analyse_section(
+    areas: list[dict[str, Any]] | None, run: dict[str, Any] | None
+) -> str:
+    if areas is None:
+        return _na("Cannot-analyse areas", "cannot_analyse.csv cannot be read")
+    imaging = ((run or {}).get("details") or {}).get("imaging") or {}
+    quality = imaging.get("cannot_analyse") or {}
+    unpositioned = quality.get("unpositioned") or []
+    parts = []
+    if not areas:
+        parts.append(
+            "<p>No area of the survey is flagged: every detector sample was positioned, "
+            "unsaturated and finite, with its position known to the imaging stage's limit.</p>"
+        )
+    else:
+        total = sum(float(a["area_m2"]) for a in areas)
+        parts.append(
+            f"<p>{len(areas)} area(s), {total:.3f} m^2 in all, cannot be analysed: the ground "
+            "under the head there was not imaged reliably. Check them by hand; they are the "
+            "cannot-analyse rows of the dig list whose id starts with A "
+            "(docs/reliability.md).</p>"
+        )
+        rows = [
+            [a["area_id"], a["reason"], f"{float(a['area_m2']):.4f}", a["n_samples"],
+             f"{float(a['t_start']):.2f}-{float(a['t_end']):.2f}"]
+            for a in areas
+        ]
+        parts.append(_table(["area", "reason", "m^2", "samples", "time [s]"], rows))
+    if unpositioned:
+        n = sum(int(u[2]) for u in unpositioned)
+        spans = ", ".join(f"{float(u[0]):.2f}-{float(u[1]):.2f} s" for u in unpositioned[:10])
+        more = " ..." if len(unpositioned) > 10 else ""
+        parts.append(
+            f"<p>{n} detector sample(s) have no position at all (outside the navigation): "
+            f"{spans}{more}. They are flagged in the samples, not imaged.</p>"
+        )
+    return "\n".join(parts)
+
+
 def _coverage_section(maps: xr.Dataset | None) -> str:
     if maps is None:
         return _na("Coverage", "maps.nc is missing")
@@ -522,8 +593,9 @@ def write_report(
 
     Sections: summary (run.json stages, accuracy), coaching, trajectory over the magnitude
     map with 2-sigma ellipses, marker detection plots, maps (magnitude, phase, re, im), the
-    dig list, the navigation's innovation test ratios per source, head height and speed
-    histograms, coverage gaps, the ROC (when ``truth`` is given) and the GIS exports.
+    dig list, the cannot-analyse areas, the navigation's innovation test ratios per source,
+    head height and speed histograms, coverage gaps, the ROC (when ``truth`` is given) and
+    the GIS exports.
     A section whose input file is missing says "not available".
 
     Parameters
@@ -550,14 +622,16 @@ def write_report(
     status = read_table(out_dir, NAV_STATUS_CSV)
     targets = read_table(out_dir, TARGETS_CSV)
     maps = read_maps(out_dir)
+    areas = read_problem_areas(out_dir)
     title = title or "sweepmap report"
     sections = [
         ("summary", "Summary", _summary(run)),
         ("coaching", "Operator coaching", _coaching_section(traj, maps)),
-        ("trajectory", "Trajectory", _trajectory_plot(traj, maps, fixes, targets, truth)),
+        ("trajectory", "Trajectory", _trajectory_plot(traj, maps, fixes, targets, truth, areas)),
         ("markers", "Marker detections", _marker_section(out_dir)),
         ("maps", "Maps", _maps_section(maps)),
         ("dig-list", "Dig list", _dig_list(targets)),
+        ("cannot-analyse", "Cannot-analyse areas", _cannot_analyse_section(areas, run)),
         ("navigation", "Navigation: innovation tests", _nav_section(status)),
         ("height-speed", "Head height and speed", _height_speed(traj)),
         ("coverage", "Coverage gaps", _coverage_section(maps)),

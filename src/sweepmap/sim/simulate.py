@@ -21,6 +21,7 @@ from sweepmap.conventions import MU0
 from sweepmap.physics import earth
 from sweepmap.physics import head as headmod
 from sweepmap.physics import soil as soilmod
+from sweepmap.sim import faults as faultmod
 from sweepmap.sim import patterns, sensors
 from sweepmap.sim.motion import Trajectory, imu_kinematics
 from sweepmap.sim.scenario import RandomTargets, Scenario, ScenarioError, TargetSpec
@@ -31,6 +32,7 @@ from sweepmap.types import (
     ImuData,
     InclinometerData,
     MarkerPasses,
+    MarkerSpec,
     RangeData,
     Session,
     SessionConfig,
@@ -52,7 +54,11 @@ def _noop(step: str, fraction: float) -> None:
     pass
 
 
-def _parts(scenario: Scenario, rng: np.random.Generator) -> tuple[list[TargetSpec], list[Part]]:
+def _parts(
+    scenario: Scenario, rng: np.random.Generator, markers: tuple[MarkerSpec, ...]
+) -> tuple[list[TargetSpec], list[Part]]:
+    """The targets' specifications and every metal part the physics sees: the targets' and
+    those of the physical ``markers`` (the declared ones after the marker faults)."""
     specs = list(scenario.targets) + random_targets(
         scenario.random_targets, rng, len(scenario.targets) + 1
     )
@@ -62,7 +68,7 @@ def _parts(scenario: Scenario, rng: np.random.Generator) -> tuple[list[TargetSpe
             parts.extend(target_parts(spec))
         except ValueError as exc:
             raise ScenarioError(f"target {spec.id!r}: {exc}") from None
-    for marker in scenario.markers:
+    for marker in markers:
         parts.extend(marker_parts(marker))
     return specs, parts
 
@@ -131,10 +137,13 @@ def _mag_distortion_n(parts: list[Part], b_earth_n: FloatArray, points_n: FloatA
     return out
 
 
-def _marker_passes(traj: Trajectory, scenario: Scenario, t: FloatArray) -> MarkerPasses:
+def _marker_passes(
+    traj: Trajectory, markers: tuple[MarkerSpec, ...], t: FloatArray
+) -> MarkerPasses:
+    """Passes of the coil centre over the (physical) ``markers``."""
     p = traj.position_n(t)
     rows: list[tuple[float, str, float, float, float]] = []
-    for m in scenario.markers:
+    for m in markers:
         u = np.array([math.cos(m.axis), math.sin(m.axis)])
         w = np.array([-u[1], u[0]])
         d = p[:, :2] - [m.easting, m.northing]
@@ -235,6 +244,9 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         Streams, configuration, markers, reference passes and truth, ``path`` None.
     """
     say = progress or _noop
+    # faults first: a bad one is reported before any work; marker faults change the physics
+    faultmod.validate_faults(scenario.faults, scenario.markers)
+    markers_n = faultmod.physical_markers(scenario.markers, scenario.faults)
     rng = np.random.default_rng(scenario.seed)
     device_rng = np.random.default_rng(scenario.imu.device_seed)
     pattern = str(scenario.motion.get("pattern", "pinpoint"))
@@ -246,6 +258,12 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         traj = patterns.PATTERNS[pattern](params, scenario.duration_s, rng)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    except (TypeError, KeyError, IndexError) as exc:
+        # a value of the wrong shape, e.g. a number where the pattern wants [min, max]
+        raise ScenarioError(
+            f"[motion] pattern {pattern!r}: a value has the wrong type or shape ({exc!r}); "
+            "see docs/simulator.md"
+        ) from None
     imu_traj = traj
     if scenario.kind == "lab-stand":  # the head is fixed; the object moves (see patterns.lab_stand)
         yaw0, pitch0, roll0 = (
@@ -272,7 +290,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
     )
     b_earth_n = earth.rotate_true_to_site(b_true, site.azimuth)
 
-    specs, parts = _parts(scenario, rng)
+    specs, parts = _parts(scenario, rng, markers_n)
     head = headmod.build_head(scenario.head)
 
     # --- IMU -----------------------------------------------------------------------------------
@@ -394,7 +412,9 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
     truth = Truth(
         trajectory=TruthTrajectory(t_imu, traj.position_n(t_imu), traj.quat_nb(t_imu)),
         targets=tuple(truth_target(s) for s in specs),
-        marker_passes=_marker_passes(traj, scenario, t_imu) if scenario.markers else None,
+        marker_passes=(
+            _marker_passes(traj, markers_n, t_imu) if scenario.markers or markers_n else None
+        ),
         sensor_errors=_sensor_errors(acc_truth, gyro_truth, mag_truth, iron),
     )
     config = SessionConfig(
@@ -409,18 +429,26 @@ def simulate(scenario: Scenario, progress: Progress | None = None) -> Session:
         references[str(ref.get("name", f"pass{k + 1}"))] = simulate(
             _reference_scenario(scenario, ref, k)
         )
-    say("done", 1.0)
-    return Session(
+    session = Session(
         path=None,
         config=config,
         imu=imu,
         detector=detector,
         range=range_data,
         inclinometer=inclinometer,
-        markers=scenario.markers,
+        markers=scenario.markers,  # the declared markers, whatever the marker faults
         references=references,
         truth=truth,
     )
+    if any(f.sensor != "marker" for f in scenario.faults):
+        say("faults", 0.95)
+        # a generator of their own, so the fault-free draws above stay as they were
+        fault_rng = np.random.default_rng([scenario.seed, faultmod.FAULT_SEED_KEY])
+        session = faultmod.apply_faults(
+            session, scenario.faults, fault_rng, limits=faultmod.sensor_limits(scenario)
+        )
+    say("done", 1.0)
+    return session
 
 
 def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Scenario:
@@ -472,6 +500,7 @@ def _reference_scenario(parent: Scenario, ref: dict[str, object], k: int) -> Sce
         random_targets=RandomTargets(),
         reference_passes=(),
         soil=None,
+        faults=(),  # a lab measurement of the marker design, not of this survey
     )
 
 
@@ -482,9 +511,16 @@ def simulate_to(
     overwrite: bool = False,
     progress: Progress | None = None,
 ) -> Session:
-    """Simulate and write the session directory ``out`` (with ``truth/``)."""
+    """Simulate and write the session directory ``out`` (with ``truth/``).
+
+    Injected faults are recorded in ``truth/faults.toml``: the scenario's ``[[fault]]``
+    tables (:func:`sweepmap.sim.faults.fault_table`), which the session reader ignores.
+    """
     from sweepmap.io.session import write_session
 
     session = simulate(scenario, progress)
     write_session(session, out, table_format=table_format, overwrite=overwrite)
+    if scenario.faults:
+        text = faultmod.faults_toml(scenario.faults)
+        (Path(out) / "truth" / "faults.toml").write_text(text, encoding="utf-8")
     return session

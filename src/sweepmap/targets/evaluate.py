@@ -225,8 +225,14 @@ def score_targets(
     -----
     The ROC, recall and rejection are conditional on detection (over matched items). The
     recall counts every category but "likely-clutter" as kept: "cannot-analyse" and
-    "cannot-decide" items are dug.
+    "cannot-decide" items are dug. Rows that are cannot-analyse areas (``area_m2`` finite)
+    are not objects and are left out.
     """
+    if targets.is_area.any():
+        keep = np.flatnonzero(~targets.is_area)
+        targets = type(targets)(
+            **{name: getattr(targets, name)[keep] for name in targets.__dataclass_fields__}
+        )
     m = match_targets(targets.position_n[:, 0], targets.position_n[:, 1], truth, halo=halo)
     t_idx = np.flatnonzero(m.target_of_truth >= 0)
     d_idx = m.target_of_truth[t_idx]

@@ -340,13 +340,21 @@ class Library:
 # --- reading -------------------------------------------------------------------------------
 
 
+def _is_number(value: Any) -> bool:
+    """A TOML number (not a boolean; integers 64-bit, as TOML has them) that is finite."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return abs(value) <= 2**63 - 1 if isinstance(value, int) else math.isfinite(value)
+
+
 def _range(value: Any, where: str, key: str, *, positive: bool = True) -> tuple[float, float]:
     """A [min, max] pair (or one number, a zero-width range) as floats."""
     vals = value if isinstance(value, list) else [value]
-    if len(vals) not in (1, 2) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in vals
+    if len(vals) not in (1, 2) or not all(isinstance(v, int | float) for v in vals) or any(
+        isinstance(v, bool) or (isinstance(v, int) and not _is_number(v)) for v in vals
     ):
-        raise LibraryError(f"{where}: key {key!r} must be a number or [min, max], got {value!r}")
+        shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+        raise LibraryError(f"{where}: key {key!r} must be a number or [min, max], got {shown}")
     lo, hi = float(vals[0]), float(vals[-1])
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
         raise LibraryError(f"{where}: key {key!r} must be finite with min <= max, got {value!r}")
@@ -356,6 +364,8 @@ def _range(value: Any, where: str, key: str, *, positive: bool = True) -> tuple[
 
 
 def _part(raw: Mapping[str, Any], where: str, *, diameter_range: bool) -> ItemPart:
+    if not isinstance(raw, Mapping):
+        raise LibraryError(f"{where}: a part must be a table ([[item.part]])")
     bad = sorted(set(raw) - _PART_KEYS)
     if bad:
         raise LibraryError(
@@ -365,12 +375,12 @@ def _part(raw: Mapping[str, Any], where: str, *, diameter_range: bool) -> ItemPa
         if key not in raw:
             raise LibraryError(f"{where}: missing key {key!r}")
     kind, material = raw["kind"], raw["material"]
-    if kind not in objects.OBJECT_KINDS:
+    if not isinstance(kind, str) or kind not in objects.OBJECT_KINDS:
         raise LibraryError(
             f"{where}: key 'kind' = {kind!r} is not one of "
             f"{', '.join(sorted(objects.OBJECT_KINDS))}"
         )
-    if material not in objects.MATERIALS:
+    if not isinstance(material, str) or material not in objects.MATERIALS:
         raise LibraryError(
             f"{where}: key 'material' = {material!r} is not one of "
             f"{', '.join(sorted(objects.MATERIALS))}"
@@ -380,8 +390,8 @@ def _part(raw: Mapping[str, Any], where: str, *, diameter_range: bool) -> ItemPa
         raise LibraryError(f"{where}: key 'diameter_m' of a part is one number (use 'scale')")
     aspect = _range(raw["aspect"], where, "aspect") if "aspect" in raw else None
     offset = raw.get("offset_m", 0.0)
-    if not isinstance(offset, int | float) or isinstance(offset, bool):
-        raise LibraryError(f"{where}: key 'offset_m' must be a number, got {offset!r}")
+    if not _is_number(offset):
+        raise LibraryError(f"{where}: key 'offset_m' must be a finite number, got {offset!r}")
     part = ItemPart(str(kind), str(material), d[0], float(offset), aspect)
     # build the extremes now so that a bad combination fails here, naming the entry
     for a in (None,) if aspect is None else aspect:
@@ -412,8 +422,10 @@ def _item(raw: Mapping[str, Any], where: str) -> LibraryItem:
     if not isinstance(description, str):
         raise LibraryError(f"{where}: key 'description' must be a string")
     weight = raw.get("weight", 1.0)
-    if not (isinstance(weight, int | float) and not isinstance(weight, bool) and weight > 0):
-        raise LibraryError(f"{where}: key 'weight' must be a positive number, got {weight!r}")
+    if not (_is_number(weight) and weight > 0):
+        raise LibraryError(
+            f"{where}: key 'weight' must be a positive finite number, got {weight!r}"
+        )
     tilt_deg = _range(raw.get("tilt_deg", [0.0, 90.0]), where, "tilt_deg", positive=False)
     if tilt_deg[0] < 0 or tilt_deg[1] > 180:
         raise LibraryError(f"{where}: key 'tilt_deg' must lie in [0, 180], got {tilt_deg}")
@@ -492,8 +504,8 @@ def load_library(path: str | Path | None = None) -> Library:
     if path is not None:
         p = Path(path)
         try:
-            text = p.read_text()
-        except OSError as exc:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
             raise LibraryError(f"{p}: cannot read the library file: {exc}") from None
         for it in _parse(text, str(p)):
             items[it.name] = it

@@ -8,8 +8,10 @@ that order, then sweepmap's extras (:data:`EXTRA_COLUMNS`), one row per target i
 Ranking (:func:`rank_targets`): by category, then ``p_threat`` descending --
 
 1. "dig" (``p_threat`` descending);
-2. "cannot-analyse": the inversion could not characterise them, so they are unknown and are
-   dug with the dig group, right after it (by SNR descending: the strongest first);
+2. "cannot-analyse": the inversion could not characterise them, or (rows with ``area_m2``)
+   an area whose data cannot be analysed (:mod:`sweepmap.imaging.quality`), so they are
+   unknown and are dug or checked with the dig group, right after it (objects by SNR
+   descending, the strongest first, then the areas, largest first);
 3. "cannot-decide" (``p_threat`` descending);
 4. "likely-clutter" (``p_threat`` descending), last.
 """
@@ -24,11 +26,20 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from sweepmap.conventions import TARGET_CATEGORIES, TARGET_COLUMNS
+from sweepmap.conventions import MATERIAL_CLASSES, TARGET_CATEGORIES, TARGET_COLUMNS
+from sweepmap.imaging.quality import QualityReport
 from sweepmap.targets.evaluate import TargetScore
 from sweepmap.types import Targets
 
-__all__ = ["EXTRA_COLUMNS", "plot_roc", "rank_targets", "read_targets", "write_targets"]
+__all__ = [
+    "EXTRA_COLUMNS",
+    "TargetsFileError",
+    "plot_roc",
+    "rank_targets",
+    "read_targets",
+    "with_areas",
+    "write_targets",
+]
 
 #: sweepmap's columns after TARGET_COLUMNS: the brief's extras, then what a round trip needs.
 EXTRA_COLUMNS: Final = (
@@ -44,6 +55,7 @@ EXTRA_COLUMNS: Final = (
     "principal_2_im",
     "principal_3_re",
     "principal_3_im",
+    "area_m2",
 )
 _GROUP: Final = {
     TARGET_CATEGORIES[0]: 0,  # dig
@@ -51,6 +63,10 @@ _GROUP: Final = {
     TARGET_CATEGORIES[1]: 2,  # cannot-decide
     TARGET_CATEGORIES[2]: 3,  # likely-clutter
 }
+
+
+class TargetsFileError(ValueError):
+    """A targets.csv that cannot be read; the message names the file, the row and the column."""
 
 
 def _select(t: Targets, rows: NDArray[np.intp]) -> Targets:
@@ -74,8 +90,11 @@ def rank_targets(targets: Targets) -> Targets:
     group = np.array([_GROUP[c] for c in targets.category], dtype=np.int64)
     p = np.where(np.isfinite(targets.p_threat), targets.p_threat, 1.0)
     snr = np.where(np.isfinite(targets.snr), targets.snr, 0.0)
+    is_area = np.isfinite(targets.area_m2)
     key2 = np.where(group == _GROUP[TARGET_CATEGORIES[3]], -snr, -p)
-    order = np.lexsort((np.arange(len(group)), key2, group))  # last key is primary
+    key2 = np.where(is_area, -targets.area_m2, key2)  # areas: largest first
+    # last key is primary: the group, then objects before areas, then key2
+    order = np.lexsort((np.arange(len(group)), key2, is_area, group))
     return _select(targets, order)
 
 
@@ -123,6 +142,7 @@ def write_targets(targets: Targets, path: str | Path) -> Path:
                     _fmt(targets.fit_rmse[i]),
                     _fmt(targets.polarizability_sd[i]),
                     *(_fmt(getattr(pr[k], part)) for k in range(3) for part in ("real", "imag")),
+                    _fmt(targets.area_m2[i]),
                 ]
             )
     return p
@@ -135,27 +155,64 @@ def read_targets(path: str | Path) -> Targets:
 
     Raises
     ------
-    ValueError -- a required column is missing (the message names it and the file).
+    TargetsFileError (a ValueError) -- unreadable or not UTF-8, a required column missing or
+        repeated, a row with the wrong number of fields, a cell that is not a number (or is
+        infinite), no rank, an empty or repeated target_id, a category or material that is
+        not one of docs/outputs.md's; the message names the file, the 0-based data row and
+        the column.
     """
     p = Path(path)
-    with p.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-        fh.seek(0)
-        header = next(csv.reader(fh), [])
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, [])
+            body = [(i, r) for i, r in enumerate(reader) if r]  # blank lines are skipped
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise TargetsFileError(f"{p}: cannot be read ({exc})") from None
     missing = [c for c in TARGET_COLUMNS if c not in header]
     if missing:
-        raise ValueError(f"{p}: missing column {missing[0]!r}")
+        raise TargetsFileError(f"{p}: missing column {missing[0]!r}")
+    repeated = sorted({c for c in header if header.count(c) > 1})
+    if repeated:
+        raise TargetsFileError(f"{p}: column {repeated[0]!r} appears twice")
+    for i, r in body:
+        if len(r) != len(header):
+            raise TargetsFileError(f"{p}: row {i} has {len(r)} fields, the header {len(header)}")
+    rows = [dict(zip(header, r, strict=True)) for _, r in body]
 
     def num(name: str) -> NDArray[np.float64]:
-        return np.array(
-            [float(r[name]) if r.get(name) not in (None, "") else math.nan for r in rows],
-            dtype=float,
-        )
+        out = np.full(len(rows), math.nan)
+        for k, r in enumerate(rows):
+            cell = r.get(name, "").strip()
+            if not cell:
+                continue  # a missing value (NaN)
+            try:
+                out[k] = float(cell)
+            except ValueError:
+                raise TargetsFileError(
+                    f"{p}: row {body[k][0]}, column {name!r}: {cell[:40]!r} is not a number"
+                ) from None
+            if math.isinf(out[k]):
+                raise TargetsFileError(f"{p}: row {body[k][0]}, column {name!r}: {cell!r}")
+        return out
 
-    def text(name: str) -> NDArray[np.str_]:
-        return np.array([r.get(name) or "" for r in rows], dtype=str)
+    def text(name: str, choices: tuple[str, ...] = ()) -> NDArray[np.str_]:
+        values = [r.get(name) or "" for r in rows]
+        for k, v in enumerate(values):
+            if choices and v not in choices:
+                raise TargetsFileError(
+                    f"{p}: row {body[k][0]}, column {name!r}: {v[:40]!r} is not one of "
+                    f"{', '.join(choices)}"
+                )
+        return np.array(values, dtype=str)
 
-    order = np.argsort(num("rank"), kind="stable")
+    rank = num("rank")
+    if np.any(np.isnan(rank)):
+        raise TargetsFileError(f"{p}: row {body[int(np.argmax(np.isnan(rank)))][0]} has no rank")
+    ids = [r["target_id"] for r in rows]
+    if any(not i for i in ids) or len(set(ids)) != len(ids):
+        raise TargetsFileError(f"{p}: target_id must be non-empty and unique")
+    order = np.argsort(rank, kind="stable")
     pos = np.stack([num("easting"), num("northing"), -num("depth")], axis=1)
     sd = np.stack([num("sd_easting"), num("sd_northing"), num("sd_depth")], axis=1)
     principal = np.stack(
@@ -169,12 +226,13 @@ def read_targets(path: str | Path) -> Targets:
         polarizability_sd=num("polarizability_sd"),
         principal=principal,
         snr=num("snr"),
-        material=text("material"),
+        material=text("material", MATERIAL_CLASSES),
         diameter=num("diameter"),
         p_threat=num("p_threat"),
-        category=text("category"),
+        category=text("category", TARGET_CATEGORIES),
         label=text("label"),
         fit_rmse=num("fit_rmse"),
+        area_m2=num("area_m2"),
     )
     return _select(t, order)
 
@@ -215,3 +273,50 @@ def plot_roc(score: TargetScore, path: str | Path) -> Path:
     fig.savefig(p)
     plt.close(fig)
     return p
+
+
+def with_areas(targets: Targets, areas: QualityReport) -> Targets:
+    """The dig list with a "cannot-analyse" row per problem area, re-ranked.
+
+    Each area (:func:`sweepmap.imaging.quality.problem_areas`) becomes a row whose
+    ``target_id`` is the area's id, position its centroid (depth NaN), ``area_m2`` its area and
+    ``label`` its reason; the object rows are kept unchanged, so no anomaly is ever lost.
+    ``cannot_analyse.csv`` holds the outlines.
+
+    Parameters
+    ----------
+    targets : Targets -- the characterised objects.
+    areas : QualityReport
+
+    Returns
+    -------
+    Targets -- objects and areas, in rank order.
+    """
+    k = len(areas.areas)
+    if k == 0:
+        return rank_targets(targets)
+    nan = np.full(k, np.nan)
+    centroid = np.array([a.centroid_n for a in areas.areas], float).reshape(k, 2)
+    rows = Targets(
+        target_id=np.array([a.area_id for a in areas.areas], dtype=str),
+        position_n=np.column_stack([centroid, nan]),
+        position_sd_n=np.full((k, 3), np.nan),
+        polarizability=np.full(k, np.nan, dtype=complex),
+        polarizability_sd=nan,
+        principal=np.full((k, 3), np.nan, dtype=complex),
+        snr=nan,
+        material=np.full(k, "unknown", dtype=object).astype(str),
+        diameter=nan,
+        p_threat=nan,
+        category=np.full(k, TARGET_CATEGORIES[3], dtype=object).astype(str),
+        label=np.array([f"area: {a.reason}" for a in areas.areas], dtype=str),
+        fit_rmse=nan,
+        area_m2=np.array([a.area_m2 for a in areas.areas], float),
+    )
+    both = Targets(
+        **{
+            name: np.concatenate([getattr(targets, name), getattr(rows, name)])
+            for name in targets.__dataclass_fields__
+        }
+    )
+    return rank_targets(both)

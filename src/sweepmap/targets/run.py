@@ -297,4 +297,5 @@ def _dig_list(
         category=np.asarray(cls.category, str),
         label=np.asarray(cls.label, str),
         fit_rmse=np.array([f.fit_rmse for f in fits], float),
+        area_m2=np.full(n, np.nan),
     )
