@@ -339,3 +339,41 @@ def test_clock_jump_is_reported_by_the_validator(tmp_path: object) -> None:
     ]
     assert found, "no gap warning for the detector stream"
     assert any("0.2" in f.message for f in found)
+
+
+def test_saturated_survey_keeps_every_target_and_lists_its_areas(tmp_path: object) -> None:
+    """GIVEN the saturated-detector session processed end to end (`process`), THEN the dig
+    list holds a cannot-analyse row for every area of cannot_analyse.csv, every target of the
+    fault-free run is still there (within 10 cm) or lies in such an area, and the report
+    shows the areas."""
+    from pathlib import Path
+
+    import shapely
+
+    from sweepmap.calibration.file import write_calibration
+    from sweepmap.imaging.quality import read_areas
+    from sweepmap.io.session import write_session
+    from sweepmap.pipeline import process
+    from sweepmap.targets.output import read_targets
+
+    root = Path(str(tmp_path))
+    write_calibration(_calibration(), root / "cal.toml")
+    out = {}
+    for name, faults in (("clean", ()), ("saturated", HONEST["detector saturated at 1 V"])):
+        write_session(_run(faults).session, root / name)
+        result = process(root / name, root / f"out-{name}", calibration=root / "cal.toml")
+        assert not result.failed, result.stages
+        out[name] = root / f"out-{name}"
+    areas = read_areas(out["saturated"] / "cannot_analyse.csv")
+    assert areas and {a["reason"] for a in areas} >= {"detector saturated"}
+    t = read_targets(out["saturated"] / "targets.csv")
+    assert sorted(t.target_id[t.is_area]) == sorted(str(a["area_id"]) for a in areas)
+    assert set(t.category[t.is_area]) == {"cannot-analyse"}
+    union = shapely.union_all([a["polygon"] for a in areas])
+    objects = t.position_n[~t.is_area, :2]
+    clean = read_targets(out["clean"] / "targets.csv")
+    for p in clean.position_n[~clean.is_area, :2]:
+        near = objects.size and np.min(np.hypot(*(objects - p).T)) < 0.10
+        assert near or union.covers(shapely.Point(p)), f"target at {p} lost"
+    html = (out["saturated"] / "report.html").read_text()
+    assert "Cannot-analyse areas" in html and "detector saturated" in html
