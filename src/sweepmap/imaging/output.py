@@ -99,6 +99,20 @@ def read_maps(path: str | Path) -> xr.Dataset:
         values = np.asarray(out[axis].values, dtype=float)
         if not np.all(np.isfinite(values)) or np.any(np.diff(values) <= 0):
             raise MapsError(f"{path}: the {axis} cell centres are not finite and increasing")
+    if "count" in out:
+        # a flipped bit outside the checksummed data (an attribute such as _FillValue) can
+        # blank or alter whole variables: the cells that hold samples must hold values
+        count = np.asarray(out["count"].values, dtype=float)
+        if not np.all(np.isfinite(count)) or np.any(count < 0):
+            raise MapsError(f"{path}: the count variable is not a count (a damaged file?)")
+        has = count > 0
+        for name in ("re", "im", "magnitude", "phase"):
+            if name in out and out[name].shape == count.shape:
+                values = np.asarray(out[name].values, dtype=float)
+                if not np.all(np.isfinite(values[has])):
+                    raise MapsError(
+                        f"{path}: {name} is missing in cells that hold samples (a damaged file?)"
+                    )
     for name in _BOOL_VARIABLES:
         if name in out:
             attrs = {
