@@ -51,8 +51,7 @@ def files(tmp_path: Path) -> dict[str, Path]:
         "huge-int.toml": 'base = "pinpoint"\nseed = 1' + "0" * 400 + "\n",
         "config-bad.toml": "[imaging]\nspacing = 'fine'\n",
         "config-unknown.toml": "[imaging]\nspacin = 0.01\n",
-        "calibration-bad.toml": 'format = "sweepmap-calibration/1"\n[accelerometer]\n'
-        'scale = "x"\n',
+        "calibration-bad.toml": 'format = "sweepmap-calibration/1"\n[accelerometer]\nscale = "x"\n',
         "calibration-nan.toml": 'format = "sweepmap-calibration/1"\n[accelerometer]\n'
         "static_intervals = 3\nrmse_before = 1.0\nrmse_after = 0.1\nbias = [0, 0, 0]\n"
         "scale = [1, 1, nan]\nmisalignment_deg = [0, 0, 0]\n",
@@ -151,9 +150,7 @@ def test_process_stage_messages_keep_their_brackets(
     assert has(result, "[accelerometer] scale")
 
 
-def test_process_and_calibrate_bad_sessions(
-    io_tiny_session: Path, tmp_path: Path
-) -> None:
+def test_process_and_calibrate_bad_sessions(io_tiny_session: Path, tmp_path: Path) -> None:
     """A session that does not exist, a file instead of a directory, a damaged session.toml:
     exit 2 and the session reader's findings."""
     (io_tiny_session / "imu.csv").write_text("time,acc_x\n0,1\n")
@@ -181,11 +178,30 @@ def test_inspect_a_broken_session_lists_the_problems(io_tiny_session: Path) -> N
     [
         (["recover", "{garbage.bin}", "--out", "{tmp}/r"], "not a sweepmap live log"),
         (["spectra", "{garbage.bin}", "--out", "{tmp}/sp"], "not a readable Parquet file"),
-        (["import", "{garbage.bin}", "-c", "time,acc_x,acc_y,acc_z,gyro_x,gyro_y,gyro_z",
-          "--out", "{tmp}/i"], "not a text file"),
+        (
+            [
+                "import",
+                "{garbage.bin}",
+                "-c",
+                "time,acc_x,acc_y,acc_z,gyro_x,gyro_y,gyro_z",
+                "--out",
+                "{tmp}/i",
+            ],
+            "not a text file",
+        ),
         (["live", "--source", "udp://nowhere:port", "--duration", "0.1"], "port must be a number"),
-        (["live", "--source", "udp://127.0.0.1:0", "--duration", "0.1", "--calibration",
-          "{calibration-bad.toml}"], "[accelerometer] scale"),
+        (
+            [
+                "live",
+                "--source",
+                "udp://127.0.0.1:0",
+                "--duration",
+                "0.1",
+                "--calibration",
+                "{calibration-bad.toml}",
+            ],
+            "[accelerometer] scale",
+        ),
         (["replay", "{tmp}/missing", "--to", "udp://127.0.0.1:9"], "does not exist"),
     ],
 )
@@ -212,7 +228,9 @@ def test_other_commands_on_bad_files(
 )
 @given(data=st.data(), file=st.sampled_from(["session.toml", "imu.csv", "detector.csv"]))
 def test_inspect_damaged_sessions(
-    io_tiny_session: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject,
+    io_tiny_session: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    data: st.DataObject,
     file: str,
 ) -> None:
     """``inspect`` on a damaged session: exit 0 (the damage was harmless) or 1 with the

@@ -14,14 +14,13 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
 import struct
 import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from sweepmap.io.session import read_session
@@ -38,15 +37,7 @@ from sweepmap.live.recorder import (
     recover,
     streams_to_session,
 )
-from test_reliability_inputs_toml import assert_valid_session
-
-EXAMPLES = int(os.environ.get("SWEEPMAP_FUZZ_EXAMPLES", "60"))
-FUZZ = settings(
-    max_examples=EXAMPLES,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+from test_reliability_inputs_toml import FUZZ, assert_valid_session
 
 SESSION_TOML = (
     'format = "sweepmap-session/1"\nkind = "survey"\n\n'
@@ -321,9 +312,7 @@ def _recover_outcome(log: Path, out: Path) -> None:
          "no hello"),
     ],
 )  # fmt: skip
-def test_recover_names_what_is_missing(
-    tmp_path: Path, damage: object, words: str
-) -> None:
+def test_recover_names_what_is_missing(tmp_path: Path, damage: object, words: str) -> None:
     frames = damage(_frames())  # type: ignore[operator]
     with pytest.raises(RecorderError, match=words):
         recover(_write(tmp_path / "x.swlog", _log(frames)), tmp_path / "out")

@@ -16,7 +16,6 @@ import csv
 import io
 import json
 import math
-import os
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -44,15 +43,8 @@ from sweepmap.multitone.recording import (
 )
 from sweepmap.targets.output import TargetsFileError, read_targets, write_targets
 from sweepmap.types import Targets
-from test_reliability_inputs_toml import BAD_VALUES, assert_valid_session
+from test_reliability_inputs_toml import BAD_VALUES, EXAMPLES, FUZZ, assert_valid_session
 
-EXAMPLES = int(os.environ.get("SWEEPMAP_FUZZ_EXAMPLES", "60"))
-FUZZ = settings(
-    max_examples=EXAMPLES,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
 JUNK_CELLS = ["nan", "inf", "-inf", "1e400", "", "abc", "true", "1,5", "9007199254740993",
               "\uff11", "ferrous ", "DIG", "cannot decide", '"', "0x1p3"]  # fmt: skip
 
@@ -446,8 +438,12 @@ def bag_file(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     return data
 
 
-@settings(max_examples=max(8, EXAMPLES // 4), deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=max(8, EXAMPLES // 4),
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(data=st.data())
 def test_rosbag_damaged(
     bag_file: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject

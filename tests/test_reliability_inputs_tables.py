@@ -18,7 +18,6 @@ import datetime as dt
 import decimal
 import io
 import math
-import os
 import shutil
 from pathlib import Path
 
@@ -46,15 +45,7 @@ from sweepmap.types import (
     Truth,
     TruthTrajectory,
 )
-from test_reliability_inputs_toml import read_outcome
-
-EXAMPLES = int(os.environ.get("SWEEPMAP_FUZZ_EXAMPLES", "60"))
-FUZZ = settings(
-    max_examples=EXAMPLES,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+from test_reliability_inputs_toml import FUZZ, read_outcome
 
 TABLE_FILES = [
     "imu",

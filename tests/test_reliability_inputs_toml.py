@@ -158,8 +158,11 @@ def damaged_text(draw: st.DrawFn, doc: dict[str, Any]) -> bytes:
         return bytes(data)
     lines = bytes(data).split(b"\n")
     if how == "1e400":
-        numeric = [i for i, ln in enumerate(lines) if b" = " in ln and ln.split(b" = ")[1][:1]
-                   in b"-0123456789"]
+        numeric = [
+            i
+            for i, ln in enumerate(lines)
+            if b" = " in ln and ln.split(b" = ")[1][:1] in b"-0123456789"
+        ]
         if numeric:
             i = draw(st.sampled_from(numeric))
             big = draw(st.sampled_from([b"1e400", b"-1e400"]))
@@ -335,7 +338,9 @@ def _copy(template: Path, tmp: pytest.TempPathFactory) -> Path:
 @FUZZ
 @given(data=st.data(), file=st.sampled_from(SESSION_TOML_FILES))
 def test_session_toml_files_damaged(
-    template_session: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject,
+    template_session: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    data: st.DataObject,
     file: str,
 ) -> None:
     """Every TOML file of a session, damaged: a valid Session or a SessionError locating it."""
@@ -350,20 +355,30 @@ def test_session_toml_files_damaged(
 @pytest.mark.parametrize(
     ("text", "column", "words"),
     [
-        ("[head]\ntx_turns = 100000000000000000000000000000000000000000000000000000000000000"
-         "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
-         "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
-         "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
-         "0000000000000000\n", "head.tx_turns", "too large"),
+        (
+            "[head]\ntx_turns = 100000000000000000000000000000000000000000000000000000000000000"
+            "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
+            "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
+            "00000000000000000000000000000000000000000000000000000000000000000000000000000000"
+            "0000000000000000\n",
+            "head.tx_turns",
+            "too large",
+        ),
         ("[head]\ndiameter_m = 1" + "0" * 400 + "\n", "head.diameter_m", "too large"),
         ("[head]\nfrequency_hz = 1e400\n", "head.frequency_hz", "finite"),
         ("[site]\nlatitude_deg = nan\nlongitude_deg = 0\n", "site.latitude_deg", "finite"),
         ("[imu]\nrotation = [1, 0, 0, 1e400]\n", "imu.rotation", "finite"),
-        ("[site]\nlatitude_deg = 50\nlongitude_deg = 14\naltitude_m = 1e300\n",
-         "site.altitude_m", "within"),
+        (
+            "[site]\nlatitude_deg = 50\nlongitude_deg = 14\naltitude_m = 1e300\n",
+            "site.altitude_m",
+            "within",
+        ),
         ("[head]\ndiameter_m = 1e6\n", "head.diameter_m", "within"),
-        ("[[range_sensor]]\nposition_m = [0, 0, 0]\ndirection = [1e308, 1e308, 0]\n",
-         "range_sensor[0].direction", ""),
+        (
+            "[[range_sensor]]\nposition_m = [0, 0, 0]\ndirection = [1e308, 1e308, 0]\n",
+            "range_sensor[0].direction",
+            "",
+        ),
     ],
 )
 def test_session_toml_huge_and_non_finite_numbers(
@@ -446,8 +461,9 @@ def _calibration() -> Calibration:
         triad("rad/s"),
         triad("uT"),
         NoiseParameters(np.full(3, 5e-3), np.full(3, 2e-3), np.full(3, 9e-4), np.full(3, 1e-4)),
-        InclinometerCorrection(np.array([0, 1.0, 0]), np.array([0, 1.0, 0]), np.zeros(10),
-                               np.zeros(10)),
+        InclinometerCorrection(
+            np.array([0, 1.0, 0]), np.array([0, 1.0, 0]), np.zeros(10), np.zeros(10)
+        ),
     )
 
 
@@ -479,8 +495,13 @@ def assert_valid_calibration(c: Calibration) -> None:
             assert not math.isinf(v)
     if c.noise is not None:
         n = c.noise
-        for v in (n.acc_noise_density, n.acc_bias_instability, n.gyro_noise_density,
-                  n.gyro_bias_instability, n.mag_noise_density):
+        for v in (
+            n.acc_noise_density,
+            n.acc_bias_instability,
+            n.gyro_noise_density,
+            n.gyro_bias_instability,
+            n.mag_noise_density,
+        ):
             assert v.shape == (3,) and not np.any(np.isinf(v)) and not np.any(v < 0)
     if c.inclinometer is not None:
         i = c.inclinometer
@@ -491,7 +512,8 @@ def assert_valid_calibration(c: Calibration) -> None:
 @FUZZ
 @given(data=st.data())
 def test_calibration_file_damaged(
-    calibration_doc: dict[str, Any], tmp_path_factory: pytest.TempPathFactory,
+    calibration_doc: dict[str, Any],
+    tmp_path_factory: pytest.TempPathFactory,
     data: st.DataObject,
 ) -> None:
     path = tmp_path_factory.mktemp("c") / "cal.toml"
@@ -662,48 +684,73 @@ def _calibration_text(tmp: Path, key: str, value: str) -> Path:
 
 
 READER_CASES: list[tuple[str, Callable[[Path], Path], str]] = [
-        ("calibration", lambda t: _calibration_text(t, "static_intervals", HUGE_INT),
-         "whole number"),
-        ("calibration", lambda t: _calibration_text(t, "rmse_after", "1e400"), "finite"),
-        ("calibration", lambda t: _calibration_text(t, "iterations", "2.5"), "whole number"),
-        ("calibration", lambda t: _calibration_text(t, "bias", '"123"'), "list of numbers"),
-        ("calibration", lambda t: _calibration_text(t, "bias_sdd", "[1, 2, 3]"), "unknown"),
-        ("calibration", lambda t: _calibration_text(t, "alignment", "[nan, nan, nan, nan]"),
-         "finite"),
-        ("scenario", lambda t: _write(t, f"[imu]\nrate_hz = {HUGE_INT}\n"), "rate_hz"),
-        ("scenario", lambda t: _write(t, "[imu]\nrate_hz = -100.0\n"), "0 < rate_hz"),
-        ("scenario", lambda t: _write(t, "[detector]\nbits = 13.7\n"), "bits"),
-        ("scenario", lambda t: _write(t, '[[target]]\neasting = 0\nnorthing = 0\nthreat = "no"\n'),
-         "threat"),
-        ("scenario", lambda t: _write(t, 'seed = "1"\n'), "seed"),
-        ("scenario", lambda t: _write(t, "site = 5\n"), "site"),
-        ("scenario", lambda t: _write(t, "[head]\ntx_turns = 0\n"), "tx_turns"),
-        ("scenario", lambda t: _write(t, '[head]\ntx_side = "+x"\n'), "opposite"),
-        ("scenario", lambda t: _write(t, "[random_targets]\nregion_m = \"0123\"\n"), "region_m"),
-        ("scenario", lambda t: _write(t, "[detector]\ndrift_correlation_s = 0.0\n"),
-         "drift_correlation_s"),
-        ("scenario", lambda t: _write(t, "duration_s = 0.4\n[imu]\nrate_hz = 2.0\n"),
-         "needs 2 to"),
-        ("scenario", lambda t: _write(t, "[soil]\ntau_max = 0.0\n"), "tau_min < tau_max"),
-        ("scenario", lambda t: _write(t, "[site]\naltitude_m = 1e300\n"), "altitude_m"),
-        ("scenario", lambda t: _write(t, "[head]\ndiameter_m = 1e300\n"), "diameter_m"),
-        ("scenario", lambda t: _write(t, "[head]\nfrequency_hz = 5e-324\n"), "frequency_hz"),
-        ("scenario", lambda t: _write(t, "[head]\ndiameter_m = 1e-9\n"), "0.01 to 2 m"),
-        ("scenario", lambda t: _write(t, "[range]\ndropout_per_s = 1e9\n"), "event rate"),
-        ("scenario", lambda t: _write(t, "[imu]\ndrift_ppm = 1e9\n"), "clock drift"),
-        ("scenario", lambda t: _write(t, "[random_targets]\nregion_m = [1e300, 0, 0, 1]\n"),
-         "min <= max"),
-        ("config", lambda t: _write(t, f"[imaging]\nspacing = {HUGE_INT}\n"), "too large"),
-        ("config", lambda t: _write(t, "[imaging]\nspacing = 1e400\n"), "finite"),
-        ("library", lambda t: _write(t, f"[[item]]\nname = 'x'\nthreat = false\nkind = 'sphere'\n"
-                                     f"material = 'steel'\ndiameter_m = {HUGE_INT}\n"),
-         "diameter_m"),
-        ("library", lambda t: _write(t, "[[item]]\nname = 'x'\nthreat = false\nkind = ['sphere']\n"
-                                     "material = 'steel'\ndiameter_m = 0.01\n"), "kind"),
-        ("library", lambda t: _write(t, "[[item]]\nname = 'x'\nthreat = false\nkind = 'sphere'\n"
-                                     "material = 'steel'\ndiameter_m = 0.01\nweight = inf\n"),
-         "weight"),
-        ("library", lambda t: _write(t, "\xff\xfe", binary=True), "cannot read"),
+    ("calibration", lambda t: _calibration_text(t, "static_intervals", HUGE_INT), "whole number"),
+    ("calibration", lambda t: _calibration_text(t, "rmse_after", "1e400"), "finite"),
+    ("calibration", lambda t: _calibration_text(t, "iterations", "2.5"), "whole number"),
+    ("calibration", lambda t: _calibration_text(t, "bias", '"123"'), "list of numbers"),
+    ("calibration", lambda t: _calibration_text(t, "bias_sdd", "[1, 2, 3]"), "unknown"),
+    ("calibration", lambda t: _calibration_text(t, "alignment", "[nan, nan, nan, nan]"), "finite"),
+    ("scenario", lambda t: _write(t, f"[imu]\nrate_hz = {HUGE_INT}\n"), "rate_hz"),
+    ("scenario", lambda t: _write(t, "[imu]\nrate_hz = -100.0\n"), "0 < rate_hz"),
+    ("scenario", lambda t: _write(t, "[detector]\nbits = 13.7\n"), "bits"),
+    (
+        "scenario",
+        lambda t: _write(t, '[[target]]\neasting = 0\nnorthing = 0\nthreat = "no"\n'),
+        "threat",
+    ),
+    ("scenario", lambda t: _write(t, 'seed = "1"\n'), "seed"),
+    ("scenario", lambda t: _write(t, "site = 5\n"), "site"),
+    ("scenario", lambda t: _write(t, "[head]\ntx_turns = 0\n"), "tx_turns"),
+    ("scenario", lambda t: _write(t, '[head]\ntx_side = "+x"\n'), "opposite"),
+    ("scenario", lambda t: _write(t, '[random_targets]\nregion_m = "0123"\n'), "region_m"),
+    (
+        "scenario",
+        lambda t: _write(t, "[detector]\ndrift_correlation_s = 0.0\n"),
+        "drift_correlation_s",
+    ),
+    ("scenario", lambda t: _write(t, "duration_s = 0.4\n[imu]\nrate_hz = 2.0\n"), "needs 2 to"),
+    ("scenario", lambda t: _write(t, "[soil]\ntau_max = 0.0\n"), "tau_min < tau_max"),
+    ("scenario", lambda t: _write(t, "[site]\naltitude_m = 1e300\n"), "altitude_m"),
+    ("scenario", lambda t: _write(t, "[head]\ndiameter_m = 1e300\n"), "diameter_m"),
+    ("scenario", lambda t: _write(t, "[head]\nfrequency_hz = 5e-324\n"), "frequency_hz"),
+    ("scenario", lambda t: _write(t, "[head]\ndiameter_m = 1e-9\n"), "0.01 to 2 m"),
+    ("scenario", lambda t: _write(t, "[range]\ndropout_per_s = 1e9\n"), "event rate"),
+    ("scenario", lambda t: _write(t, "[imu]\ndrift_ppm = 1e9\n"), "clock drift"),
+    (
+        "scenario",
+        lambda t: _write(t, "[random_targets]\nregion_m = [1e300, 0, 0, 1]\n"),
+        "min <= max",
+    ),
+    ("config", lambda t: _write(t, f"[imaging]\nspacing = {HUGE_INT}\n"), "too large"),
+    ("config", lambda t: _write(t, "[imaging]\nspacing = 1e400\n"), "finite"),
+    (
+        "library",
+        lambda t: _write(
+            t,
+            f"[[item]]\nname = 'x'\nthreat = false\nkind = 'sphere'\n"
+            f"material = 'steel'\ndiameter_m = {HUGE_INT}\n",
+        ),
+        "diameter_m",
+    ),
+    (
+        "library",
+        lambda t: _write(
+            t,
+            "[[item]]\nname = 'x'\nthreat = false\nkind = ['sphere']\n"
+            "material = 'steel'\ndiameter_m = 0.01\n",
+        ),
+        "kind",
+    ),
+    (
+        "library",
+        lambda t: _write(
+            t,
+            "[[item]]\nname = 'x'\nthreat = false\nkind = 'sphere'\n"
+            "material = 'steel'\ndiameter_m = 0.01\nweight = inf\n",
+        ),
+        "weight",
+    ),
+    ("library", lambda t: _write(t, "\xff\xfe", binary=True), "cannot read"),
 ]
 
 
