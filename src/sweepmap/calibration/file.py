@@ -25,6 +25,8 @@ from sweepmap.calibration.model import (
     NoiseParameters,
     TriadCalibration,
 )
+from sweepmap.io.tomlvalues import is_number as _is_number
+from sweepmap.io.tomlvalues import short as _short
 
 CALIBRATION_FORMAT = "sweepmap-calibration/1"
 TRIADS = ("accelerometer", "gyroscope", "magnetometer")
@@ -101,23 +103,6 @@ def write_calibration(cal: Calibration, path: str | Path) -> Path:
 _TRIAD_KEYS = frozenset(_triad_table(TriadCalibration(np.zeros(3), np.ones(3), np.zeros(3), "")))
 _NOISE_TABLE_KEYS = frozenset({*_NOISE_KEYS, "duration_s"})
 _INCL_TABLE_KEYS = frozenset({*_INCL_KEYS, "rmse_before", "rmse_after"})
-#: TOML integers are 64-bit; tomllib reads longer ones, which no float can hold.
-_INT_MAX = 2**63 - 1
-
-
-def _is_number(value: object) -> bool:
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and not (isinstance(value, int) and abs(value) > _INT_MAX)
-    )
-
-
-def _short(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 class _Reader:
     """Typed access to the document; every problem is a CalibrationFileError naming the key.
 

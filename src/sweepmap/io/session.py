@@ -53,6 +53,8 @@ from sweepmap.io.tables import (
     read_table,
     write_table,
 )
+from sweepmap.io.tomlvalues import short as _short
+from sweepmap.io.tomlvalues import too_long as _too_long
 from sweepmap.types import (
     DetectorData,
     Finding,
@@ -198,20 +200,6 @@ class StreamInfo:
     rows: int
     columns: dict[str, FloatArray] = field(default_factory=dict)
     ok: bool = True
-
-
-#: TOML integers are 64-bit (TOML 1.0); tomllib reads longer ones, which no float can hold.
-_TOML_INT_MAX: Final = 2**63 - 1
-
-
-def _too_long(value: object) -> bool:
-    """An integer outside the 64-bit range of TOML (``10**400`` would overflow a float)."""
-    return isinstance(value, int) and not isinstance(value, bool) and abs(value) > _TOML_INT_MAX
-
-
-def _short(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _type_name(value: object) -> str:

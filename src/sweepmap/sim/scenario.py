@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sweepmap.conventions import DEG
+from sweepmap.io.tomlvalues import is_number as _is_number
+from sweepmap.io.tomlvalues import short as _short
 from sweepmap.physics.soil import SoilModel
 from sweepmap.types import HeadConfig, MarkerSpec, RangeSensorConfig, SiteConfig
 
@@ -315,24 +317,6 @@ def _number(
     if not _is_number(value) or not math.isfinite(value):
         raise ScenarioError(f"{label}: {where} {key} = {_short(value)} is not a finite number")
     return float(value)
-
-
-#: TOML integers are 64-bit; tomllib reads longer ones, which no float can hold.
-_INT_MAX = 2**63 - 1
-
-
-def _is_number(value: object) -> bool:
-    """A TOML number: int (64-bit) or float, not a boolean."""
-    return (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and not (isinstance(value, int) and abs(value) > _INT_MAX)
-    )
-
-
-def _short(value: object) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _table(data: dict[str, Any], key: str, label: str) -> dict[str, Any]:
