@@ -194,7 +194,7 @@ def bench_xsens() -> dict | None:
     }
 
 
-def _one_seed(seed: int) -> dict:
+def _one_seed(seed: int, noise: object = None) -> dict:
     import warnings
 
     from sweepmap.calibration.run import calibrate_session
@@ -205,7 +205,7 @@ def _one_seed(seed: int) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         s = simulate(load_scenario("calibration", seed=seed))
-        run = calibrate_session(s)
+        run = calibrate_session(s, noise=noise)  # type: ignore[arg-type]
         ts = ScalarFieldCalibrator(run.gravity, method="thin-shell", max_iter=300)
         sigma = float(np.median(run.intervals.std / np.sqrt(run.intervals.count)[:, None]))
         ts.fit(run.intervals.mean, sigma=sigma)
@@ -227,27 +227,66 @@ def _one_seed(seed: int) -> dict:
         "ts_lm": (np.abs(ts.params_ - lm_params) / lm_sd).max().item(),
         "lm_iter": acc.iterations,
         "ts_iter": int(ts.n_iter_),
+        "scaled": any("residuals are" in w for w in run.warnings),
+    }
+
+
+def _summarise_z(rows: list[dict], seeds: int) -> dict:
+    from scipy import stats
+
+    z = np.array([r["z"] for r in rows])
+    ssq = np.sum(z**2, axis=0)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], seeds)
+    return {
+        "ssq": ssq.tolist(),
+        "band": [float(lo), float(hi)],
+        "pass": bool(np.all((ssq > lo) & (ssq < hi))),
+        "z_sd": z.std(axis=0).tolist(),
+        "z_mean": z.mean(axis=0).tolist(),
+        "scaled": int(sum(r["scaled"] for r in rows)),
     }
 
 
 def bench_consistency(seeds: int) -> dict:
-    """End to end: simulate the calibration preset, calibrate, compare with the drawn truth."""
+    """End to end: simulate the calibration preset, calibrate, compare with the drawn truth.
+
+    The device's noise figures come once from the `imu-static` preset (two hours of the same
+    device lying still, through one calibration); every seed is then calibrated with them,
+    and once more with the figures of its own 60 s static start, for comparison.
+    """
+    import functools
+    import time
+    import warnings
     from concurrent.futures import ProcessPoolExecutor
 
-    from scipy import stats
+    from sweepmap.calibration.run import calibrate_session
+    from sweepmap.sim.scenario import load_scenario
+    from sweepmap.sim.sensors import ADIS16405, MG
+    from sweepmap.sim.simulate import simulate
 
+    t0 = time.perf_counter()
+    static_scenario = load_scenario("imu-static", seed=1000)
+    static = simulate(static_scenario)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = simulate(load_scenario("calibration", seed=10_000))
+        noise = calibrate_session(first, noise_static=static).calibration.noise
+    assert noise is not None
+    noise_s = time.perf_counter() - t0
     with ProcessPoolExecutor(max_workers=2) as pool:
-        rows = list(pool.map(_one_seed, range(seeds)))
-    z = np.array([r["z"] for r in rows])
-    ssq = np.sum(z**2, axis=0)
-    lo, hi = stats.chi2.ppf([0.005, 0.995], seeds)
+        rows = list(pool.map(functools.partial(_one_seed, noise=noise), range(seeds)))
+        own = list(pool.map(_one_seed, range(seeds)))
     rmse_ratio = np.array([r["rmse"] / r["floor"] for r in rows])
+    spec = ADIS16405.accelerometer
     return {
         "seeds": seeds,
-        "ssq": ssq.tolist(),
-        "band": [float(lo), float(hi)],
-        "pass": bool(np.all((ssq > lo) & (ssq < hi))),
-        "z_sd": z.std(axis=0).tolist(), "z_mean": z.mean(axis=0).tolist(),
+        **_summarise_z(rows, seeds),
+        "own_static": _summarise_z(own, seeds),
+        "noise_duration_s": float(static_scenario.duration_s),
+        "noise_seconds": noise_s,
+        "drift_sd_mg": (np.asarray(noise.acc_bias_drift_sd) / MG).tolist(),
+        "drift_tau_s": np.asarray(noise.acc_bias_drift_tau_s).tolist(),
+        "drift_truth": [spec.bias_instability / MG, spec.bias_correlation_s],
         "rmse_ratio_median": float(np.median(rmse_ratio)),
         "rmse_ratio_max": float(rmse_ratio.max()),
         "ts_lm_max": float(max(r["ts_lm"] for r in rows)),
@@ -277,14 +316,24 @@ def _xsens_rows(xs: dict | None) -> str:
 
 def _consistency_rows(c: dict) -> str:
     names = ["a_yx", "a_zx", "a_zy", "SF_x", "SF_y", "SF_z", "b_x", "b_y", "b_z"]
-    ssq = ", ".join(f"{n} {v:.0f}" for n, v in zip(names, c["ssq"], strict=True))
+    band = f"{c['band'][0]:.0f}-{c['band'][1]:.0f}"
+
+    def ssq(d: dict) -> str:
+        return ", ".join(f"{n} {v:.0f}" for n, v in zip(names, d["ssq"], strict=True))
+
+    own = c["own_static"]
+    drift = ", ".join(
+        f"{a} {sd:.3f} mg / {tau:.0f} s" for a, sd, tau in zip("xyz", c["drift_sd_mg"], c["drift_tau_s"], strict=True)
+    )
     return "\n".join(
         [
-            f"| simulated `calibration` preset, {c['seeds']} seeds (ADIS16405), sum of squared normalised accelerometer errors against truth/sensor_errors.toml | {ssq} | each in the two-sided 1 % chi2({c['seeds']}) band {c['band'][0]:.0f}-{c['band'][1]:.0f}: {'pass' if c['pass'] else 'FAIL'} |",
+            f"| the device's noise figures: `imu-static` preset ({c['noise_duration_s'] / 3600:.0f} h lying still, same device), in-run accelerometer bias drift fitted to the Allan deviation (Gauss-Markov sd / correlation time) | {drift} (simulated: {c['drift_truth'][0]:.2f} mg / {c['drift_truth'][1]:.0f} s); {c['noise_seconds']:.0f} s to simulate and characterise | reported |",
+            f"| simulated `calibration` preset, {c['seeds']} seeds (ADIS16405), calibrated with those noise figures: sum of squared normalised accelerometer errors against truth/sensor_errors.toml | {ssq(c)} | each in the two-sided 1 % chi2({c['seeds']}) band {band}: {'pass' if c['pass'] else 'FAIL'} |",
             "| the same: sd of the normalised errors (1 = the reported uncertainties are right) | "
-        + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, c["z_sd"], strict=True))
-        + " (mean " + ", ".join(f"{v:+.2f}" for v in c["z_mean"]) + ") | ~1 |",
-        f"| the same: RMSE after / averaged noise floor | median {c['rmse_ratio_median']:.2f}, max {c['rmse_ratio_max']:.2f} | <= 1.5 |",
+            + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, c["z_sd"], strict=True))
+            + " (mean " + ", ".join(f"{v:+.2f}" for v in c["z_mean"]) + f"); covariance scaled by the residual check in {c['scaled']} of {c['seeds']} | ~1 |",
+            f"| the same seeds with the noise figures of their own 60 s static start (drift unresolved, taken as constant over the session: the cautious reading) | {ssq(own)} | {'pass' if own['pass'] else 'outside the band'} (reported: the offsets' sd are then upper bounds) |",
+            f"| the same: RMSE after / averaged noise floor | median {c['rmse_ratio_median']:.2f}, max {c['rmse_ratio_max']:.2f} | <= 1.5 |",
             f"| the same: Thin-Shell vs LM | max {c['ts_lm_max']:.3f} sd | within their uncertainties |",
             f"| the same: iterations | LM {c['lm_iter'][0]}-{c['lm_iter'][1]} Jacobians; Thin-Shell {c['ts_iter'][0]}-{c['ts_iter'][1]} sweeps (from the ellipsoid start; from the nominal start as the thesis counts, see tests/test_calibration_scalar.py: LM 1-2, TS 5-7) | thesis Table IV: LM 1-2, TS 6-9 |",
         ]
@@ -521,6 +570,8 @@ around the call (scenario loading and Python start-up excluded; writing the file
 | Thin-Shell fit of the same 36 positions | {kern["thin-shell"] * 1e3:.1f} ms ({kern["thin-shell_iter"]} sweeps from the ellipsoid start) | reported |
 {_xsens_rows(xs)}
 {_consistency_rows(cons)}
+
+How (simulated consistency): `benchmarks/run.py bench_consistency`. Each seed simulates the `calibration` preset (one device, `device_seed` 1; a new turn-on bias, in-run drift and noise per seed) and runs `calibrate_session` (LM). The accelerometer's uncertainties are propagated from a noise model of the pose averages: white noise (sd over root of count) and the in-run bias drift as a Gauss-Markov process correlated between poses (docs/calibration.md "Uncertainties"). Its figures come once per device from the `imu-static` recording through `calibrate_session(noise_static=...)`, then are given to every seed as `noise=`. The truth is the drawn turn-on bias, scale and misalignment, so the drift's session mean is an error the offsets' sd must hold.
 
 ## Markers (issue 5)
 

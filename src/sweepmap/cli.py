@@ -203,6 +203,15 @@ def calibrate(
         typer.Option("--initial-static", help="Length of the static start [s] (default: found)."),
     ] = None,
     sensor: Annotated[Optional[str], typer.Option(help="Sensor identity to record.")] = None,  # noqa: UP045
+    noise_from: Annotated[
+        Optional[Path],  # noqa: UP045
+        typer.Option(
+            "--noise-from",
+            help="The IMU's noise figures: a long static session (two hours resolve the in-run "
+            "bias drift) or an earlier calibration file's [noise] (default: the session's "
+            "static start, whose drift figure is only a bound).",
+        ),
+    ] = None,
     plot: Annotated[bool, typer.Option(help="Write the before/after plot beside the file.")] = True,
 ) -> None:
     """Calibrate accelerometer, gyroscope and magnetometer without a reference platform."""
@@ -210,6 +219,7 @@ def calibrate(
 
     from sweepmap.calibration.file import write_calibration
     from sweepmap.calibration.run import calibrate_session
+    from sweepmap.conventions import STANDARD_GRAVITY
     from sweepmap.io.session import SessionError, read_session
 
     if method not in ("lm", "thin-shell"):
@@ -218,6 +228,20 @@ def calibrate(
         data = read_session(session)
     except SessionError as exc:
         raise _fail(f"{session} cannot be read:\n{exc}") from None
+    noise = None
+    noise_static = None
+    if noise_from is not None:
+        from sweepmap.calibration.file import CalibrationFileError, read_calibration
+
+        try:
+            if noise_from.is_dir():
+                noise_static = read_session(noise_from)
+            else:
+                noise = read_calibration(noise_from).noise
+                if noise is None:
+                    raise _fail(f"--noise-from {noise_from}: the file has no [noise] table")
+        except (SessionError, CalibrationFileError) as exc:
+            raise _fail(f"--noise-from {noise_from} cannot be read:\n{exc}") from None
     try:
         with _progress("calibrating") as update:
             run = calibrate_session(
@@ -227,6 +251,8 @@ def calibrate(
                 field_ut=field,
                 initial_static_s=initial_static,
                 sensor=sensor,
+                noise=noise,
+                noise_static=noise_static,
                 progress=update,
             )
     except ValueError as exc:
@@ -270,6 +296,19 @@ def calibrate(
             + " ".join(f"{v:.3g}" for v in n.gyro_noise_density)
             + " rad/s/sqrt(Hz)"
         )
+        drift, tau = n.acc_bias_drift_sd, n.acc_bias_drift_tau_s
+        if all(math.isfinite(float(v)) for v in drift):
+            over = (
+                " over " + " ".join(f"{v:.0f}" for v in tau) + " s"
+                if all(math.isfinite(float(v)) for v in tau)
+                else " (correlation time not resolved: give --noise-from a two-hour static)"
+            )
+            console.print(
+                "in-run accelerometer bias drift: "
+                + " ".join(f"{v / (1e-3 * STANDARD_GRAVITY):.3g}" for v in drift)
+                + " mg"
+                + over
+            )
     if run.alignment is not None:
         a = run.alignment
         console.print(

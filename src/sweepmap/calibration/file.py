@@ -36,6 +36,21 @@ _NOISE_KEYS = (
     "gyro_noise_density",
     "gyro_bias_instability",
     "mag_noise_density",
+    "acc_bias_drift_sd",
+    "acc_bias_drift_tau_s",
+    "gyro_bias_drift_sd",
+    "gyro_bias_drift_tau_s",
+)
+#: Optional in the file: the magnetometer's noise, and the drift model (format 1 files written
+#: before it was added have none).
+_NOISE_OPTIONAL = frozenset(
+    {
+        "mag_noise_density",
+        "acc_bias_drift_sd",
+        "acc_bias_drift_tau_s",
+        "gyro_bias_drift_sd",
+        "gyro_bias_drift_tau_s",
+    }
 )
 _INCL_KEYS = ("pitch_transfer", "roll_transfer", "pitch_cross_axis", "roll_cross_axis")
 
@@ -103,6 +118,8 @@ def write_calibration(cal: Calibration, path: str | Path) -> Path:
 _TRIAD_KEYS = frozenset(_triad_table(TriadCalibration(np.zeros(3), np.ones(3), np.zeros(3), "")))
 _NOISE_TABLE_KEYS = frozenset({*_NOISE_KEYS, "duration_s"})
 _INCL_TABLE_KEYS = frozenset({*_INCL_KEYS, "rmse_before", "rmse_after"})
+
+
 class _Reader:
     """Typed access to the document; every problem is a CalibrationFileError naming the key.
 
@@ -208,9 +225,7 @@ class _Reader:
             bias_sd=self.vector(table, section, "bias_sd", 3, required=False, nan_ok=True),
             scale_sd=self.vector(table, section, "scale_sd", 3, required=False, nan_ok=True),
             misalignment_sd=np.radians(
-                self.vector(
-                    table, section, "misalignment_sd_deg", 3, required=False, nan_ok=True
-                )
+                self.vector(table, section, "misalignment_sd_deg", 3, required=False, nan_ok=True)
             ),
             static_intervals=self.count(table, section, "static_intervals", None),
             rmse_before=self.number(table, section, "rmse_before", nan_ok=True),
@@ -260,12 +275,14 @@ def read_calibration(path: str | Path) -> Calibration:
     if "noise" in doc:
         t = r.table(doc, "noise", _NOISE_TABLE_KEYS)
         vals = {
-            k: r.vector(t, "noise", k, 3, required=k != "mag_noise_density", nan_ok=True)
+            k: r.vector(t, "noise", k, 3, required=k not in _NOISE_OPTIONAL, nan_ok=True)
             for k in _NOISE_KEYS
         }
         for k, v in vals.items():
             if np.any(v < 0):
                 raise r.fail(f"[noise] {k}", "must not be negative")
+            if k.endswith("_tau_s") and np.any(v == 0):
+                raise r.fail(f"[noise] {k}", "a correlation time must be positive (nan = unknown)")
         noise = NoiseParameters(
             **vals, duration_s=r.number(t, "noise", "duration_s", math.nan, nan_ok=True)
         )

@@ -88,6 +88,10 @@ class NoiseParameters:
     gyro_bias_instability : (3,) rad/s
     mag_noise_density : (3,) uT/sqrt(Hz) or NaN
     duration_s : float -- of the static data used.
+    acc_bias_drift_sd, gyro_bias_drift_sd : (3,) m/s^2, rad/s, or NaN -- sd of the in-run
+        bias as a first-order Gauss-Markov process (:func:`sweepmap.calibration.noise.fit_drift`).
+    acc_bias_drift_tau_s, gyro_bias_drift_tau_s : (3,) s, or NaN -- its correlation time; NaN
+        when the record was too short to resolve it (then treated as constant over a session).
     """
 
     acc_noise_density: FloatArray
@@ -96,6 +100,10 @@ class NoiseParameters:
     gyro_bias_instability: FloatArray
     mag_noise_density: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
     duration_s: float = float("nan")
+    acc_bias_drift_sd: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    acc_bias_drift_tau_s: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_bias_drift_sd: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_bias_drift_tau_s: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
 
 
 @dataclass(frozen=True)

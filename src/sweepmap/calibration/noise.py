@@ -40,6 +40,21 @@ Estimators (documented choices)
   [0.3, 0.7], when at least three consecutive points do; NaN otherwise ("not visible"). A
   first-order Gauss-Markov bias rises with slope +1/2 for ``tau << tau_c`` before it bends
   over: a K found here may be that.
+* In-run bias drift as a first-order Gauss-Markov process (sd sigma, correlation time
+  tau_c), the model the navigation filter and the calibration's uncertainties use: the Allan
+  variance ``N^2 / tau + sigma^2 (tau_c / tau)^2 (2 x - 3 + 4 e^-x - e^-2x)``, ``x = tau /
+  tau_c`` (the Gauss-Markov term peaks at ``0.617 sigma`` at ``tau = 1.89 tau_c``), fitted by
+  :func:`scipy.optimize.least_squares` to ``log adev`` over the averaging times from ten
+  samples up, weighted by the square root of the number of clusters. It counts as
+  *resolved* when the fitted peak lies inside the curve (``1.89 tau_c`` below two thirds of
+  the longest averaging time) and the drift term there is at least the white noise's. Else
+  the drift cannot be told apart from a longer one: ``sigma`` is then the level of the floor
+  read as a Gauss-Markov peak, ``0.664 B / 0.617``, and ``tau_c`` NaN ("longer than the
+  record"), which the calibration treats as constant over a session. Resolving
+  ``tau_c = 100 s`` takes one to two hours of static data (measured on the simulated
+  ADIS16405: one hour leaves some axes unresolved or 25 % off, two hours come within about
+  15 %); record the device once, long, and pass its figures to
+  :func:`sweepmap.calibration.run.calibrate_session` (``noise`` or ``noise_static``).
 """
 
 from __future__ import annotations
@@ -49,6 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
 
 from sweepmap.calibration.model import NoiseParameters
 
@@ -58,6 +74,13 @@ FloatArray = NDArray[np.float64]
 FLICKER_FLOOR = math.sqrt(2.0 * math.log(2.0) / math.pi)  # 0.6643
 #: The minimum counts as a floor when it lies this far above the white-noise line N/sqrt(tau).
 RESOLVED_FACTOR = 1.5
+#: Peak of a first-order Gauss-Markov process' Allan deviation per unit sd, and where it lies
+#: per unit correlation time (the maximum of ``sqrt(2x - 3 + 4 e^-x - e^-2x) / x``).
+GM_PEAK = 0.6174
+GM_PEAK_TAU = 1.8926
+#: The drift fit starts at this many samples (quantisation and anti-alias filtering shape the
+#: shortest averaging times).
+DRIFT_FIT_MIN_SAMPLES = 10
 
 
 @dataclass(frozen=True)
@@ -77,6 +100,10 @@ class AxisNoise:
         is an upper bound.
     rate_random_walk : float, unit/sqrt(s) -- K, NaN if not visible.
     rate_random_walk_taus : (2,) float, s -- range used for K (NaN if none).
+    drift_sd : float, unit -- sd of the in-run bias as a first-order Gauss-Markov process.
+    drift_tau : float, s -- its correlation time; NaN when not resolved (longer than the
+        record).
+    drift_resolved : bool -- the Gauss-Markov peak lies inside the curve (module docstring).
     """
 
     taus: FloatArray
@@ -89,6 +116,9 @@ class AxisNoise:
     bias_instability_resolved: bool
     rate_random_walk: float
     rate_random_walk_taus: FloatArray
+    drift_sd: float = math.nan
+    drift_tau: float = math.nan
+    drift_resolved: bool = False
 
 
 @dataclass(frozen=True)
@@ -119,6 +149,16 @@ class NoiseReport:
         return np.array([a.bias_instability for a in self.axes])
 
     @property
+    def drift_sd(self) -> FloatArray:
+        """(3,) sd of the Gauss-Markov in-run bias per axis [unit]."""
+        return np.array([a.drift_sd for a in self.axes])
+
+    @property
+    def drift_tau(self) -> FloatArray:
+        """(3,) its correlation time per axis [s], NaN where not resolved."""
+        return np.array([a.drift_tau for a in self.axes])
+
+    @property
     def rate_random_walk(self) -> FloatArray:
         """(3,) K per axis [unit/sqrt(s)], NaN where not visible."""
         return np.array([a.rate_random_walk for a in self.axes])
@@ -131,7 +171,9 @@ class NoiseReport:
             lines.append(
                 f"{name}: N = {a.white_noise:.4g} {self.unit}/sqrt(Hz), "
                 f"B = {a.bias_instability:.4g} {self.unit} at {a.bias_instability_tau:.3g} s"
-                f"{bound}, K = {a.rate_random_walk:.4g} {self.unit}/sqrt(s)"
+                f"{bound}, K = {a.rate_random_walk:.4g} {self.unit}/sqrt(s), "
+                f"drift {a.drift_sd:.4g} {self.unit} over "
+                + (f"{a.drift_tau:.3g} s" if a.drift_resolved else "an unresolved time")
             )
         return "\n".join(lines)
 
@@ -201,8 +243,68 @@ def _local_slopes(taus: FloatArray, adev: FloatArray) -> FloatArray:
     return np.asarray(np.gradient(la, lt)) if taus.size > 1 else np.zeros_like(taus)
 
 
+def gauss_markov_avar(taus: ArrayLike, sd: float, tau_c: float) -> FloatArray:
+    """Allan variance of a stationary first-order Gauss-Markov process (unit^2).
+
+    ``sd^2 (tau_c / tau)^2 (2 x - 3 + 4 e^-x - e^-2x)`` with ``x = tau / tau_c``: ``sd^2 2 tau /
+    (3 tau_c)`` for ``tau << tau_c`` (a rate random walk of ``q = 2 sd^2 / tau_c``),
+    ``2 sd^2 tau_c / tau`` for ``tau >> tau_c`` (white). IEEE Std 952-1997 Annex C.
+    """
+    t = np.asarray(taus, dtype=float)
+    x = t / tau_c
+    small = x < 1e-3  # the closed form cancels catastrophically; its Taylor series
+    closed = 2 * x - 3 + 4 * np.exp(-x) - np.exp(-2 * x)
+    core = np.where(small, x**3 * (2.0 / 3.0 - x / 2.0), closed)
+    return np.asarray(sd**2 * core / np.maximum(x, 1e-300) ** 2)
+
+
+def fit_drift(
+    taus: FloatArray, adev: FloatArray, duration: float, rate_hz: float, bias_instability: float
+) -> tuple[float, float, bool]:
+    """The in-run bias as a Gauss-Markov process from an Allan deviation curve.
+
+    Returns ``(sd, tau_c, resolved)``; see the module docstring.
+    """
+    fallback = (FLICKER_FLOOR * bias_instability / GM_PEAK, math.nan, False)
+    sel = taus >= DRIFT_FIT_MIN_SAMPLES / rate_hz
+    if np.count_nonzero(sel) < 6:
+        return fallback
+    t, a = taus[sel], adev[sel]
+    w = np.sqrt(duration / t)
+    i_min = int(np.argmin(a))
+
+    def fun(p: FloatArray) -> FloatArray:
+        n_w, sd, tc = np.exp(p)
+        model = n_w**2 / t + gauss_markov_avar(t, sd, tc)
+        return np.asarray((0.5 * np.log(model) - np.log(a)) * w)
+
+    n0 = float(a[0] * math.sqrt(t[0]))
+    best = None
+    # a few starts: the floor's minimum or the longest time as the peak (local minima exist)
+    for tc0 in {float(t[i_min]) / GM_PEAK_TAU, float(t[-1]) / GM_PEAK_TAU, float(t[-1])}:
+        p0 = np.log([n0, max(float(a[i_min]), 1e-300) / GM_PEAK, max(tc0, 1.0 / rate_hz)])
+        try:
+            res = least_squares(fun, p0, method="lm", max_nfev=400)
+        except (ValueError, FloatingPointError):  # pragma: no cover - degenerate curve
+            continue
+        if np.all(np.isfinite(res.x)) and (best is None or res.cost < best.cost):
+            best = res
+    if best is None:
+        return fallback
+    n_w, sd, tc = (float(v) for v in np.exp(best.x))
+    peak = GM_PEAK_TAU * tc
+    resolved = bool(
+        math.isfinite(sd)
+        and math.isfinite(tc)
+        and peak < t[-1] * 2.0 / 3.0
+        and peak > t[0]
+        and GM_PEAK * sd >= n_w / math.sqrt(peak)
+    )
+    return (sd, tc, True) if resolved else fallback
+
+
 def _analyse_axis(
-    taus: FloatArray, adev: FloatArray, err: FloatArray, duration: float
+    taus: FloatArray, adev: FloatArray, err: FloatArray, duration: float, rate_hz: float
 ) -> AxisNoise:
     slopes = _local_slopes(taus, adev)
     i_min = int(np.argmin(adev))
@@ -248,17 +350,22 @@ def _analyse_axis(
         logk = np.average(0.5 * np.log(excess[s]) - 0.5 * np.log(taus[s] / 3.0), weights=weights[s])
         k_rrw = float(np.exp(logk))
         k_taus = np.array([taus[s].min(), taus[s].max()])
+    b_inst = float(adev[i_min] / FLICKER_FLOOR)
+    drift_sd, drift_tau, drift_ok = fit_drift(taus, adev, duration, rate_hz, b_inst)
     return AxisNoise(
         taus=taus,
         adev=adev,
         adev_err=err,
         white_noise=n_white,
         white_noise_taus=n_taus,
-        bias_instability=float(adev[i_min] / FLICKER_FLOOR),
+        bias_instability=b_inst,
         bias_instability_tau=tau_min,
         bias_instability_resolved=resolved,
         rate_random_walk=k_rrw,
         rate_random_walk_taus=k_taus,
+        drift_sd=drift_sd,
+        drift_tau=drift_tau,
+        drift_resolved=drift_ok,
     )
 
 
@@ -305,7 +412,7 @@ def characterise_noise(
     axes = []
     for k in range(v.shape[1]):
         taus, adev, err = allan_deviation(v[:, k], rate_hz, points_per_decade, min_clusters)
-        axes.append(_analyse_axis(taus, adev, err, duration))
+        axes.append(_analyse_axis(taus, adev, err, duration, float(rate_hz)))
     return NoiseReport(tuple(axes), float(rate_hz), float(duration), unit)
 
 
@@ -318,6 +425,10 @@ def noise_parameters(
         acc_bias_instability=acc.bias_instability,
         gyro_noise_density=gyro.white_noise,
         gyro_bias_instability=gyro.bias_instability,
+        acc_bias_drift_sd=acc.drift_sd,
+        acc_bias_drift_tau_s=acc.drift_tau,
+        gyro_bias_drift_sd=gyro.drift_sd,
+        gyro_bias_drift_tau_s=gyro.drift_tau,
         mag_noise_density=mag.white_noise if mag is not None else np.full(3, np.nan),
         duration_s=min(acc.duration_s, gyro.duration_s),
     )

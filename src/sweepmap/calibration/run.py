@@ -18,12 +18,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from sweepmap.calibration.alignment import InitialAlignment, initial_alignment, level
 from sweepmap.calibration.gyro import GyroCalibrator
 from sweepmap.calibration.magnetometer import MagnetometerCalibrator
-from sweepmap.calibration.model import Calibration, TriadCalibration
-from sweepmap.calibration.noise import characterise_noise, noise_parameters
+from sweepmap.calibration.model import Calibration, NoiseParameters, TriadCalibration
+from sweepmap.calibration.noise import (
+    FLICKER_FLOOR,
+    GM_PEAK,
+    characterise_noise,
+    noise_parameters,
+)
 from sweepmap.calibration.scalar import ScalarFieldCalibrator, initial_guess
 from sweepmap.calibration.static import (
     CoverageReport,
@@ -89,6 +95,83 @@ class CalibrationRun:
     warnings: tuple[str, ...]
 
 
+def _static_noise(
+    static: Session, acc_cal: TriadCalibration, gyro_fit: GyroCalibrator
+) -> NoiseParameters:
+    """Noise figures of a whole static recording, in this calibration's units."""
+    imu = static.imu
+    if imu.time.size < 3:
+        raise ValueError("the noise recording holds fewer than 3 IMU samples")
+    duration = float(imu.time[-1] - imu.time[0])
+    if duration < MIN_NOISE_STATIC_S:
+        raise ValueError(
+            f"the noise recording lasts {duration:.0f} s; it needs >= {MIN_NOISE_STATIC_S:.0f} s "
+            "(one to two hours resolve the in-run bias drift)"
+        )
+    acc = acc_cal.apply(imu.acc_i)
+    gyro = gyro_fit.transform(imu.gyro_i)
+    if not (np.isfinite(acc).all() and np.isfinite(gyro).all()):
+        raise ValueError("the noise recording holds non-finite IMU samples")
+    # static: the gravity direction of every second's mean within a degree of the whole mean
+    per_s = max(1, round(1.0 / float(np.median(np.diff(imu.time)))))
+    blocks = acc[: acc.shape[0] // per_s * per_s].reshape(-1, per_s, 3).mean(axis=1)
+    mean = blocks.mean(axis=0)
+    cos = blocks @ mean / (np.linalg.norm(blocks, axis=1) * np.linalg.norm(mean))
+    tilt = math.degrees(float(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+    if tilt > 1.0:
+        raise ValueError(
+            f"the noise recording is not static: its gravity direction moves by {tilt:.3g} deg"
+        )
+    return noise_parameters(
+        characterise_noise(imu.time, acc, unit="m/s^2"),
+        characterise_noise(imu.time, gyro, unit="rad/s"),
+    )
+
+
+def _drift_aware_uncertainty(
+    fit: ScalarFieldCalibrator,
+    cal: TriadCalibration,
+    intervals: StaticIntervals,
+    noise: NoiseParameters,
+    notes: list[str],
+) -> TriadCalibration:
+    """The accelerometer's uncertainties from a noise model of the interval means.
+
+    Each mean carries white noise (its sd over the root of its count) and the in-run bias
+    drift, a Gauss-Markov process shared by neighbouring poses (``noise``'s drift model; an
+    unresolved one is taken as constant over the session, the cautious reading). Both are
+    propagated through the fit's sensitivity
+    (:meth:`~sweepmap.calibration.scalar.ScalarFieldCalibrator.parameter_covariance`), so
+    the offsets carry the drift's mean over the session, which the poses cannot tell from
+    the turn-on bias. If the residuals are larger than the model explains (the observed over
+    expected sum of squares above its 99th percentile), the covariance is scaled by that
+    ratio and a note says so.
+    """
+    scale = np.abs(cal.scale)
+    drift = np.asarray(noise.acc_bias_drift_sd, dtype=float)
+    tau = np.asarray(noise.acc_bias_drift_tau_s, dtype=float)
+    if not np.all(np.isfinite(drift)):  # a file from before the drift model: the floor
+        drift = np.where(
+            np.isfinite(drift), drift, FLICKER_FLOOR * noise.acc_bias_instability / GM_PEAK
+        )
+    drift = np.nan_to_num(drift, nan=0.0) / scale
+    sem = intervals.std / np.sqrt(np.maximum(intervals.count, 1))[:, None]
+    times = 0.5 * (intervals.start_time + intervals.end_time)
+    args = (intervals.mean, sem, times, drift, tau)
+    cov = fit.parameter_covariance(*args)
+    ratio = fit.residual_ratio(*args)
+    dof = fit.n_samples_ - 9
+    limit = float(stats.chi2.ppf(0.99, dof) / dof)
+    if ratio > limit:
+        cov = cov * ratio
+        notes.append(
+            f"accelerometer: the residuals are {math.sqrt(ratio):.2f} x what the noise model "
+            "explains (white noise and in-run drift); its uncertainties are scaled by that"
+        )
+    sd = np.sqrt(np.diag(cov))
+    return replace(cal, misalignment_sd=sd[0:3], scale_sd=sd[3:6], bias_sd=sd[6:9])
+
+
 def _reference_gravity(session: Session, gravity: float | None, notes: list[str]) -> float:
     if gravity is not None:
         if not (gravity > 0 and math.isfinite(gravity)):
@@ -109,6 +192,8 @@ def calibrate_session(
     field_ut: float | None = None,
     initial_static_s: float | None = None,
     sensor: str | None = None,
+    noise: NoiseParameters | None = None,
+    noise_static: Session | None = None,
     progress: Progress | None = None,
 ) -> CalibrationRun:
     """Fit accelerometer, gyroscope and magnetometer error models and the noise figures.
@@ -128,6 +213,15 @@ def calibrate_session(
         Length of the static start (the static detector's reference); default: estimated.
     sensor : str, optional
         Identity written into the calibration.
+    noise : NoiseParameters, optional
+        The device's noise figures from a long static recording (the ``[noise]`` of an
+        earlier calibration, or :func:`sweepmap.calibration.noise.noise_parameters` of an
+        hour-long static). Used, and written into the calibration, instead of the figures of
+        the session's own static start, which at a minute or two cannot resolve the in-run
+        bias drift that the accelerometer's uncertainties must include.
+    noise_static : Session, optional
+        A long static recording of the same IMU (two hours resolve a 100 s drift): its noise
+        figures, through this calibration, take the place of ``noise``.
     progress : callable(step, fraction), optional
 
     Raises
@@ -230,20 +324,19 @@ def calibrate_session(
         mag_after = np.linalg.norm(mag_fit.transform(mag_means), axis=1) - ref_field
 
     say("noise", 0.8)
-    noise = None
     first = slice(int(intervals.core_start_index[0]), int(intervals.core_end_index[0]))
     static_s = float(imu.time[first.stop - 1] - imu.time[first.start])
-    if static_s >= MIN_NOISE_STATIC_S:
+    if noise_static is not None:
+        noise = _static_noise(noise_static, acc_cal, gyro_fit)
+    if noise is not None:
+        notes.append(f"noise figures given (from {noise.duration_s:.0f} s of static data)")
+    elif static_s >= MIN_NOISE_STATIC_S:
         acc_static = acc_cal.apply(imu.acc_i[first])
         gyro_static = gyro_fit.transform(imu.gyro_i[first])
         noise_acc = characterise_noise(imu.time[first], acc_static, unit="m/s^2")
         noise_gyro = characterise_noise(imu.time[first], gyro_static, unit="rad/s")
         noise_mag = None
-        if (
-            mag_cal is not None
-            and imu.mag_i is not None
-            and np.isfinite(imu.mag_i[first]).all()
-        ):
+        if mag_cal is not None and imu.mag_i is not None and np.isfinite(imu.mag_i[first]).all():
             noise_mag = characterise_noise(
                 imu.time[first], mag_cal.apply(imu.mag_i[first]), unit="uT"
             )
@@ -273,11 +366,8 @@ def calibrate_session(
         )
 
     if noise is not None:
-        # The session's mean bias differs from the turn-on bias by the in-run bias drift,
-        # which the poses cannot tell apart: add B to the bias in quadrature. (B from a short
-        # static is an upper bound, so this errs on the side of caution.)
-        b_raw = noise.acc_bias_instability / np.abs(acc_cal.scale)  # raw units
-        acc_cal = replace(acc_cal, bias_sd=np.hypot(acc_cal.bias_sd, b_raw))
+        acc_cal = _drift_aware_uncertainty(acc_fit, acc_cal, intervals, noise, notes)
+        # the gyroscope's bias is a mean over the poses: its in-run drift in quadrature
         gyro_cal = replace(
             gyro_cal,
             bias_sd=np.hypot(gyro_cal.bias_sd, noise.gyro_bias_instability / gyro_cal.scale),

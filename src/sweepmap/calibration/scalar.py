@@ -353,6 +353,10 @@ class ScalarFieldCalibrator(Estimator):
     cost_history_ : list of float -- RMSE (calibrated units) at the initial guess and after
         each iteration (LM: at each point where the Jacobian was evaluated, plus the solution).
     initial_bias_, initial_scale_ : (3,) float -- the ellipsoid-fit starting point.
+    internal_params_ : (9,) float -- the solution in the normalised parametrisation (samples
+        centred on :attr:`initial_bias_` and divided by the mean ellipsoid radius).
+    fit_weights_ : (N,) float -- the residual weights the fit minimised with (ones unless
+        ``sigma`` was given).
 
     Notes
     -----
@@ -586,6 +590,8 @@ class ScalarFieldCalibrator(Estimator):
         self.converged_ = converged
         self.initial_bias_ = centre
         self.initial_scale_ = ref / radii
+        self.internal_params_ = theta
+        self.fit_weights_ = weights
         if not converged:
             warnings.warn(
                 f"{method} did not converge in max_iter={self.max_iter}",
@@ -593,6 +599,149 @@ class ScalarFieldCalibrator(Estimator):
                 stacklevel=2,
             )
         return self
+
+    def _linearised(self, samples: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """At the solution: ``d rho / d y`` (N, 3) per raw unit, the gain ``d theta / d rho``
+        (9, N) of the weighted normal equations, and the physical scaling (9,)."""
+        self._check_fitted()
+        y = _as_samples(samples)
+        if y.shape[0] != self.n_samples_:
+            raise ValueError(f"expected the {self.n_samples_} samples of the fit, got {y.shape[0]}")
+        theta = self.internal_params_
+        ref = float(self.reference_magnitude)
+        r0 = float(np.mean(ref / self.initial_scale_))
+        x = (y - self.initial_bias_) / r0
+        jac = _jacobian(theta, x)
+        z, _ = _compensate(theta, x)
+        drho_dy = _sensitivity(theta, z) * theta[3:6] / r0
+        jw = jac * (self.fit_weights_**2)[:, None]
+        gain = np.linalg.solve(jac.T @ jw, jw.T)
+        to_phys = np.concatenate([np.ones(3), np.full(3, ref / r0), np.full(3, r0)])
+        return np.asarray(drho_dy), np.asarray(gain), to_phys
+
+    def sensitivity(self, samples: ArrayLike) -> FloatArray:
+        """Linear sensitivity of the fitted parameters to the averaged samples.
+
+        Parameters
+        ----------
+        samples : (N, 3) array_like, raw units -- the samples :meth:`fit` was given.
+
+        Returns
+        -------
+        (9, N, 3) float -- ``d params_[k] / d samples[i, a]`` at the solution (implicit
+        function of the weighted least-squares normal equations, Gauss-Newton: second
+        derivatives of the residuals dropped, as in the covariance).
+        """
+        drho_dy, gain, to_phys = self._linearised(samples)
+        return np.asarray(-(to_phys[:, None, None] * gain[:, :, None]) * drho_dy[None, :, :])
+
+    def _sample_covariances(
+        self,
+        n: int,
+        sample_sd: ArrayLike,
+        times: ArrayLike | None,
+        drift_sd: ArrayLike,
+        drift_tau: ArrayLike,
+    ) -> list[FloatArray]:
+        """Per axis the (N, N) covariance of the averaged samples' errors (raw units^2)."""
+        sd = np.asarray(sample_sd, dtype=float)
+        if sd.ndim == 1:
+            sd = sd[:, None]
+        sd = np.broadcast_to(sd, (n, 3))
+        d_sd = np.broadcast_to(np.asarray(drift_sd, dtype=float), (3,))
+        d_tau = np.broadcast_to(np.asarray(drift_tau, dtype=float), (3,))
+        if not (np.all(np.isfinite(sd)) and np.all(sd >= 0)):
+            raise ValueError("sample_sd must be finite and non-negative")
+        if not (np.all(np.isfinite(d_sd)) and np.all(d_sd >= 0)):
+            raise ValueError("drift_sd must be finite and non-negative")
+        dt = None
+        if times is not None:
+            t = np.asarray(times, dtype=float)
+            if t.shape != (n,) or not np.all(np.isfinite(t)):
+                raise ValueError(f"times must be {n} finite values")
+            dt = np.abs(t[:, None] - t[None, :])
+        out = []
+        for a in range(3):
+            c = np.diag(sd[:, a] ** 2)
+            if d_sd[a] > 0:
+                tau = float(d_tau[a])
+                if math.isfinite(tau):
+                    if dt is None:
+                        raise ValueError("a drift with a finite correlation time needs the times")
+                    c = c + d_sd[a] ** 2 * np.exp(-dt / tau)
+                else:
+                    c = c + d_sd[a] ** 2
+            out.append(c)
+        return out
+
+    def residual_ratio(
+        self,
+        samples: ArrayLike,
+        sample_sd: ArrayLike,
+        times: ArrayLike | None = None,
+        drift_sd: ArrayLike = 0.0,
+        drift_tau: ArrayLike = math.nan,
+    ) -> float:
+        """Observed over expected weighted sum of squared residuals under a noise model.
+
+        The expectation is exact to first order: the residuals are ``(I - J K) rho_err`` with
+        K the fit's gain and ``rho_err`` the magnitude errors the model gives the samples
+        (arguments as :meth:`parameter_covariance`). About 1 (sd ``sqrt(2 / (N - 9))``) when the
+        model explains the residuals; well above 1 when the samples hold errors it does not
+        (nonlinearity, temperature, motion in the static intervals).
+        """
+        drho_dy, gain, _ = self._linearised(samples)
+        y = _as_samples(samples)
+        n = y.shape[0]
+        ref = float(self.reference_magnitude)
+        r0 = float(np.mean(ref / self.initial_scale_))
+        jac = _jacobian(self.internal_params_, (y - self.initial_bias_) / r0)
+        proj = np.eye(n) - jac @ gain
+        covs = self._sample_covariances(n, sample_sd, times, drift_sd, drift_tau)
+        cov_rho = sum((drho_dy[:, a, None] * c) * drho_dy[None, :, a] for a, c in enumerate(covs))
+        w2 = self.fit_weights_**2
+        expected = float(np.trace((proj.T * w2) @ proj @ cov_rho))
+        rho = self.residuals_ / ref
+        return float(np.sum(w2 * rho**2) / expected)
+
+    def parameter_covariance(
+        self,
+        samples: ArrayLike,
+        sample_sd: ArrayLike,
+        times: ArrayLike | None = None,
+        drift_sd: ArrayLike = 0.0,
+        drift_tau: ArrayLike = math.nan,
+    ) -> FloatArray:
+        """Covariance of the parameters from a noise model of the averaged samples.
+
+        The fit's own :attr:`covariance_` assumes the samples' errors independent. A slowly
+        drifting bias (the in-run bias instability) moves the averages of consecutive poses
+        together: its common part goes straight into the offsets and its slope into scale
+        and misalignment, yet it barely shows in the residuals. This propagates both through
+        :meth:`sensitivity`.
+
+        Parameters
+        ----------
+        samples : (N, 3) array_like, raw units -- the fitted samples.
+        sample_sd : (N, 3) or (N,) array_like, raw units -- white noise of each average
+            (the per-sample sd over the square root of the number averaged).
+        times : (N,) array_like, s, optional -- time of each average; needed with a drift of
+            finite correlation time.
+        drift_sd : float or (3,) array_like, raw units -- sd of the in-run bias per axis, a
+            first-order Gauss-Markov process (0: none).
+        drift_tau : float or (3,) array_like, s -- its correlation time; NaN or inf: constant
+            over the session (the cautious reading of an unresolved drift).
+
+        Returns
+        -------
+        (9, 9) float -- in the units of :attr:`params_`.
+        """
+        g = self.sensitivity(samples)
+        n = g.shape[1]
+        cov = np.zeros((N_PARAMS, N_PARAMS))
+        for a, c in enumerate(self._sample_covariances(n, sample_sd, times, drift_sd, drift_tau)):
+            cov += g[:, :, a] @ c @ g[:, :, a].T
+        return np.asarray(0.5 * (cov + cov.T))
 
     # -- applying --
     def _check_fitted(self) -> None:
