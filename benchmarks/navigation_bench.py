@@ -91,8 +91,12 @@ def errors(session: Session, result: NavigationResult, smoothed: bool = True) ->
     assert session.truth is not None
     traj = result.smoothed if smoothed and result.smoothed is not None else result.filtered
     tr = session.truth.trajectory
-    e = traj.position_n - tr.position_n
-    m = tr.time > tr.time[0] + 5.0
+    # the trajectory may skip IMU samples the screening left out: truth at its own epochs
+    truth_n = np.column_stack(
+        [np.interp(traj.time, tr.time, tr.position_n[:, k]) for k in range(3)]
+    )
+    e = traj.position_n - truth_n
+    m = traj.time > tr.time[0] + 5.0
     horiz = np.hypot(e[m, 0], e[m, 1])
     axis = session.markers[0].axis if session.markers else 0.0
     along = e[m, 0] * np.cos(axis) + e[m, 1] * np.sin(axis)

@@ -148,24 +148,32 @@ def test_many_gaps_are_summarised() -> None:
 
 def test_saturation_warning(io_tiny_session: Path, io_edit_csv: Edit) -> None:
     def clip(d: Cells) -> None:
-        for row in (20, 21, 22, 90):
+        for row in (20, 21, 22, 90, 91, 92):  # clipped twice
             d["acc_x"][row] = "0.5"
         for row in (30, 31):  # two at the minimum: not enough
             d["acc_y"][row] = "-0.5"
+        for row in (40, 41, 42, 43):  # one short dwell on the top code: a chance peak
+            d["acc_z"][row] = "99"
 
     io_edit_csv(io_tiny_session / "imu.csv", clip)
     f = only(warnings_(read_session(io_tiny_session).findings))
     assert (f.file, f.column, f.row) == ("imu.csv", "acc_x", 20)
-    assert "maximum 0.5" in f.message and "4 samples" in f.message
+    assert "maximum 0.5" in f.message and "6 samples" in f.message and "2 such run" in f.message
 
 
 def test_saturation_rules() -> None:
-    v = np.array([0.0, 1, 2, 3, 3, 3, 2, -1, -1, -1, -1, 0])
+    """Two runs of >= 3 at an extreme, or one of >= 10, are a clip; one short dwell is not
+    (a smooth peak of a quantised reading sat 6 samples on its top code in 2 of 20 simulated
+    fault-free area scans)."""
+    v = np.array([0.0, 1, 2, 3, 3, 3, 2, 3, 3, 3, 1, -1, -1, -1, -1, 0])
     found = check_saturation(v, "f", "c")
-    assert [(f.row, "maximum" in f.message) for f in found] == [(3, True), (7, False)]
-    assert check_saturation(np.array([0.0, 5, 5, 1]), "f", "c") == []
+    assert [(f.row, "maximum" in f.message) for f in found] == [(3, True)]  # minimum: once
+    assert check_saturation(np.array([0.0, 5, 5, 1, 5, 5]), "f", "c") == []  # runs of 2
     assert check_saturation(np.full(10, 9.81), "f", "c") == []  # constant: not reported
-    w = np.array([np.nan, 4, 4, 4, 1.0])
+    long = np.concatenate([[1.0, 2.0], np.full(10, 4.0), [1.0]])
+    assert [f.row for f in check_saturation(long, "f", "c")] == [2]
+    assert check_saturation(np.concatenate([[1.0], np.full(9, 4.0), [1.0]]), "f", "c") == []
+    w = np.array([np.nan, 4, 4, 4, 1.0, 4, 4, 4])
     assert [f.row for f in check_saturation(w, "f", "c")] == [1]
 
 

@@ -156,6 +156,10 @@ def _drift_aware_uncertainty(
         )
     drift = np.nan_to_num(drift, nan=0.0) / scale
     sem = intervals.std / np.sqrt(np.maximum(intervals.count, 1))[:, None]
+    if not np.isfinite(sem).any():  # no interval long enough for a spread: keep the fit's
+        return cal
+    # an interval too short for a spread (one sample) takes the others' typical noise
+    sem = np.where(np.isfinite(sem), sem, np.nanmedian(sem))
     times = 0.5 * (intervals.start_time + intervals.end_time)
     args = (intervals.mean, sem, times, drift, tau)
     cov = fit.parameter_covariance(*args)

@@ -688,7 +688,8 @@ class ScalarFieldCalibrator(Estimator):
         K the fit's gain and ``rho_err`` the magnitude errors the model gives the samples
         (arguments as :meth:`parameter_covariance`). About 1 (sd ``sqrt(2 / (N - 9))``) when the
         model explains the residuals; well above 1 when the samples hold errors it does not
-        (nonlinearity, temperature, motion in the static intervals).
+        (nonlinearity, temperature, motion in the static intervals). NaN when the model
+        predicts no error at all.
         """
         drho_dy, gain, _ = self._linearised(samples)
         y = _as_samples(samples)
@@ -702,6 +703,8 @@ class ScalarFieldCalibrator(Estimator):
         w2 = self.fit_weights_**2
         expected = float(np.trace((proj.T * w2) @ proj @ cov_rho))
         rho = self.residuals_ / ref
+        if not expected > 0:  # a noise model of nothing explains nothing
+            return math.nan
         return float(np.sum(w2 * rho**2) / expected)
 
     def parameter_covariance(

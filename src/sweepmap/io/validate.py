@@ -48,6 +48,9 @@ GAP_FACTOR: Final = 2.0
 MAX_LISTED_GAPS: Final = 5
 #: Saturation: at least this many consecutive samples equal to the column maximum or minimum.
 SATURATION_RUN: Final = 3
+#: One run this long at the extreme is a clip on its own; shorter runs must recur (a smooth
+#: peak of a quantised reading can dwell a few samples on its top code by chance).
+SATURATION_LONG_RUN: Final = 10
 #: Median |acc| [file units] in this band: the accelerometer is logged in g.
 ACC_G_BAND: Final = (0.5, 2.0)
 #: Median |acc| above this: milli-g or raw ADC counts.
@@ -222,28 +225,26 @@ def check_finite(
     ]
 
 
-def _first_run(mask: np.ndarray, min_run: int) -> tuple[int, int] | None:
-    """(start, length) of the first run of at least ``min_run`` True values."""
+def _runs(mask: np.ndarray, min_run: int) -> list[tuple[int, int]]:
+    """(start, length) of every run of at least ``min_run`` True values."""
     padded = np.concatenate(([0], mask.astype(np.int8), [0]))
     edges = np.diff(padded)
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1)
-    long = np.flatnonzero(ends - starts >= min_run)
-    if long.size == 0:
-        return None
-    k = long[0]
-    return int(starts[k]), int(ends[k] - starts[k])
+    return [(int(a), int(b - a)) for a, b in zip(starts, ends, strict=True) if b - a >= min_run]
 
 
 def check_saturation(
     values: FloatArray, file: str, column: str, min_run: int = SATURATION_RUN
 ) -> list[Finding]:
-    """Warning when the column sits at its own maximum or minimum for ``min_run`` samples.
+    """Warning when the column sits at its own maximum or minimum, as a clipped sensor does.
 
-    Rule: a run of at least ``min_run`` consecutive samples exactly equal to the column's
-    maximum (or minimum) over its finite values is taken for a clipped sensor. One warning per
-    extreme, at the first row of the first such run. Constant columns (max == min) are not
-    reported.
+    Rule: runs of at least ``min_run`` consecutive samples exactly equal to the column's
+    maximum (or minimum) over its finite values, at least two of them or one of at least
+    :data:`SATURATION_LONG_RUN` samples, are taken for a clipped sensor (a sensor that clips
+    does so whenever the motion exceeds its range; one short dwell on the top code is the
+    chance peak of a quantised reading). One warning per extreme, at the first row of the
+    first such run. Constant columns (max == min) are not reported.
     """
     v = np.asarray(values, dtype=np.float64)
     finite = v[np.isfinite(v)]
@@ -255,17 +256,17 @@ def check_saturation(
     out = []
     for extreme, label in ((hi, "maximum"), (lo, "minimum")):
         at = v == extreme
-        run = _first_run(at, min_run)
-        if run is None:
+        runs = _runs(at, min_run)
+        if not runs or (len(runs) < 2 and runs[0][1] < SATURATION_LONG_RUN):
             continue
-        start, length = run
+        start, length = runs[0]
         out.append(
             Finding(
                 "warning",
                 file,
                 f"{length} consecutive samples at the column {label} {extreme!r} "
-                f"({int(at.sum())} samples at that value in all): the sensor looks saturated "
-                "(clipped) there",
+                f"({len(runs)} such run(s), {int(at.sum())} samples at that value in all): "
+                "the sensor looks saturated (clipped) there",
                 column,
                 start,
             )

@@ -13,7 +13,11 @@ Rules (each documented with its outcome in docs/reliability.md):
 * clipped -- a component sits exactly at its stream's extreme value at least
   ``CLIP_MIN_COUNT`` times, and more often than at the next ``NEIGHBOUR_CODES`` values
   below it (a clipped sensor piles its samples up at its limit, where a natural tail thins
-  out; a quantised reading may reach its extreme code a few times without clipping);
+  out; a quantised reading may reach its extreme code a few times without clipping), in at
+  least two episodes (hits more than ``CLIP_EPISODE_S`` apart) or in one of at least
+  ``CLIP_LONG_S`` (a sensor clips whenever the motion exceeds its range; a smooth peak of a
+  quantised reading can dwell on its top code for a few samples by chance: measured in 2 of
+  20 fault-free simulated area scans, 5-6 samples within 70 ms);
 * stuck -- all three components of a triad repeat exactly for at least ``stuck_s``
   (a live MEMS sensor's noise spans several codes: three axes frozen together are a dead
   or hung sensor);
@@ -39,6 +43,10 @@ from sweepmap.types import FloatArray
 CLIP_MIN_COUNT = 3
 #: A limit also holds more samples than the next this many distinct values below it.
 NEIGHBOUR_CODES = 3
+#: Hits of the extreme closer than this [s] belong to one episode.
+CLIP_EPISODE_S = 0.1
+#: One episode this long [s] is a clip on its own; shorter ones must recur.
+CLIP_LONG_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -64,7 +72,18 @@ class ImuScreen:
         return int((~self.valid).sum())
 
 
-def _clipped(values: FloatArray, min_count: int = CLIP_MIN_COUNT) -> NDArray[np.bool_]:
+def _recurs(hits: NDArray[np.bool_], t: FloatArray) -> bool:
+    """Whether the hits form two episodes or one long one (module docstring)."""
+    th = t[hits]
+    breaks = np.flatnonzero(np.diff(th) > CLIP_EPISODE_S)
+    if breaks.size:
+        return True
+    return bool(th[-1] - th[0] >= CLIP_LONG_S)
+
+
+def _clipped(
+    values: FloatArray, t: FloatArray, min_count: int = CLIP_MIN_COUNT
+) -> NDArray[np.bool_]:
     out = np.zeros(values.shape[0], dtype=bool)
     for j in range(values.shape[1]):
         v = values[:, j]
@@ -78,7 +97,9 @@ def _clipped(values: FloatArray, min_count: int = CLIP_MIN_COUNT) -> NDArray[np.
             # a pile-up at the extreme: a natural tail thins out towards its maximum
             below = int(counts[-1 - NEIGHBOUR_CODES : -1].sum())
             if codes[-1] != 0.0 and at >= min_count and at > below:
-                out |= np.isfinite(v) & (sign * v == codes[-1])
+                hits = np.isfinite(v) & (sign * v == codes[-1])
+                if _recurs(hits, t):
+                    out |= hits
     return out
 
 
@@ -148,7 +169,7 @@ def screen_imu(
     min_run = max(5, math.ceil(stuck_s * fs))
     window = max(3, round(window_s * fs))
     tests = (
-        ("clipped", lambda v: _clipped(v)),
+        ("clipped", lambda v: _clipped(v, t)),
         ("stuck", lambda v: _stuck(v, min_run)),
         ("garbage", lambda v: _garbage(v, window, garbage_factor)),
     )
