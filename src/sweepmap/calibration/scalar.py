@@ -600,9 +600,12 @@ class ScalarFieldCalibrator(Estimator):
             )
         return self
 
-    def _linearised(self, samples: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _linearised(
+        self, samples: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """At the solution: ``d rho / d y`` (N, 3) per raw unit, the gain ``d theta / d rho``
-        (9, N) of the weighted normal equations, and the physical scaling (9,)."""
+        (9, N) of the weighted normal equations, the physical scaling (9,) and the Jacobian
+        ``d rho / d theta`` (N, 9)."""
         self._check_fitted()
         y = _as_samples(samples)
         if y.shape[0] != self.n_samples_:
@@ -617,7 +620,7 @@ class ScalarFieldCalibrator(Estimator):
         jw = jac * (self.fit_weights_**2)[:, None]
         gain = np.linalg.solve(jac.T @ jw, jw.T)
         to_phys = np.concatenate([np.ones(3), np.full(3, ref / r0), np.full(3, r0)])
-        return np.asarray(drho_dy), np.asarray(gain), to_phys
+        return np.asarray(drho_dy), np.asarray(gain), to_phys, jac
 
     def sensitivity(self, samples: ArrayLike) -> FloatArray:
         """Linear sensitivity of the fitted parameters to the averaged samples.
@@ -632,7 +635,7 @@ class ScalarFieldCalibrator(Estimator):
         function of the weighted least-squares normal equations, Gauss-Newton: second
         derivatives of the residuals dropped, as in the covariance).
         """
-        drho_dy, gain, to_phys = self._linearised(samples)
+        drho_dy, gain, to_phys, _ = self._linearised(samples)
         return np.asarray(-(to_phys[:, None, None] * gain[:, :, None]) * drho_dy[None, :, :])
 
     def _sample_covariances(
@@ -691,18 +694,14 @@ class ScalarFieldCalibrator(Estimator):
         (nonlinearity, temperature, motion in the static intervals). NaN when the model
         predicts no error at all.
         """
-        drho_dy, gain, _ = self._linearised(samples)
-        y = _as_samples(samples)
-        n = y.shape[0]
-        ref = float(self.reference_magnitude)
-        r0 = float(np.mean(ref / self.initial_scale_))
-        jac = _jacobian(self.internal_params_, (y - self.initial_bias_) / r0)
+        drho_dy, gain, _, jac = self._linearised(samples)
+        n = jac.shape[0]
         proj = np.eye(n) - jac @ gain
         covs = self._sample_covariances(n, sample_sd, times, drift_sd, drift_tau)
         cov_rho = sum((drho_dy[:, a, None] * c) * drho_dy[None, :, a] for a, c in enumerate(covs))
         w2 = self.fit_weights_**2
         expected = float(np.trace((proj.T * w2) @ proj @ cov_rho))
-        rho = self.residuals_ / ref
+        rho = self.residuals_ / float(self.reference_magnitude)
         if not expected > 0:  # a noise model of nothing explains nothing
             return math.nan
         return float(np.sum(w2 * rho**2) / expected)
