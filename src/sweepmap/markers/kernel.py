@@ -306,6 +306,11 @@ def _pose_eval(
 
 #: Number of fitted parameters of the motion model (``MOTION_PARAM_NAMES`` in motion.py).
 N_MOTION_PARAMS = 7
+#: The motion fit stops once an accepted step lowers the cost [sigma^2] by less than this:
+#: near the minimum Gauss-Newton steps shrink quadratically, so the parameters are then
+#: within ~sqrt(tol) = 0.03 of their sd -- iterating on to a relative 1e-7 only bought the
+#: final rounds of rejected trials (8 model evaluations per fit).
+LM_COST_TOL = 1e-3
 
 
 @numba.njit(cache=True, nogil=True)
@@ -515,7 +520,7 @@ def _lm(
     cost = _model_and_cost(theta, *args, pos, m_cur, g_cur, r_cur)
     _jacobian(theta, tau, m_cur, g_cur, q, sigma, cols)
     lam = 1e-3
-    rel = 1.0
+    gain_cost = math.inf
     for _ in range(max_iter):
         _normal_matrix(cols, pw, h)
         for a in range(npar):
@@ -535,7 +540,7 @@ def _lm(
                 trial[a] = min(max(theta[a] + delta[a], lo[a]), hi[a])
             c2 = _model_and_cost(trial, *args, pos, m_try, g_try, r_try)
             if c2 < cost:
-                rel = (cost - c2) / max(cost, 1e-30)
+                gain_cost = cost - c2
                 theta[:] = trial
                 cost = c2
                 m_cur, m_try = m_try, m_cur
@@ -546,7 +551,7 @@ def _lm(
                 improved = True
                 break
             lam *= 6.0
-        if not improved or rel < 1e-7:
+        if not improved or gain_cost < LM_COST_TOL:
             break
     # information at the solution
     _normal_matrix(cols, pw, h_out)
@@ -620,7 +625,7 @@ def motion_fit(
     return theta, h, rss, m
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def motion_fit_batch(
     win_ptr: Any,
     tau: Any,
@@ -674,13 +679,11 @@ def motion_fit_batch(
     h = np.full((n_win, n_mk, n_start, npar, npar), np.nan)
     rss = np.full((n_win, n_mk, n_start), np.inf)
     m = np.zeros((n_mk, n_start, tau.size), np.complex128)
-    nmax = 0
-    for w in range(n_win):
-        nmax = max(nmax, win_ptr[w + 1] - win_ptr[w])
-    q_buf = np.empty((nmax, baseline_order + 1))
-    for w in range(n_win):
+    # the windows are independent and write disjoint slices: one per thread, in any order,
+    # gives the same bits as the serial loop
+    for w in numba.prange(n_win):
         a, e = win_ptr[w], win_ptr[w + 1]
-        q = q_buf[: e - a]
+        q = np.empty((e - a, baseline_order + 1))
         _baseline_basis_into(tau[a:e], baseline_order, q)
         for j in range(n_mk):
             if not active[w, j]:
