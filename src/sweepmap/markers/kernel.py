@@ -625,6 +625,83 @@ def motion_fit(
     return theta, h, rss, m
 
 
+@numba.njit(cache=True, nogil=True)
+def _batch_outputs(
+    n_win: int, n_mk: int, n_start: int, npar: int, n: int
+) -> Any:  # pragma: no cover - compiled
+    """The output arrays of a batch, filled with the values of a hypothesis not fitted."""
+    theta = np.full((n_win, n_mk, n_start, npar), np.nan)
+    h = np.full((n_win, n_mk, n_start, npar, npar), np.nan)
+    rss = np.full((n_win, n_mk, n_start), np.inf)
+    m = np.zeros((n_mk, n_start, n), np.complex128)
+    return theta, h, rss, m
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_window(
+    w: int,
+    win_ptr: Any,
+    tau: Any,
+    z: Any,
+    rot: Any,
+    pos0: Any,
+    active: Any,
+    disc_ptr: Any,
+    offsets: Any,
+    ca: Any,
+    cd: Any,
+    origin: Any,
+    step: float,
+    prod: Any,
+    scale: complex,
+    baseline_order: int,
+    sigma: float,
+    theta0: Any,
+    pmean: Any,
+    pw: Any,
+    lo: Any,
+    hi: Any,
+    max_iter: int,
+    theta: Any,
+    h: Any,
+    rss: Any,
+    m: Any,
+) -> None:  # pragma: no cover - compiled
+    """Every hypothesis and start of window ``w`` (see :func:`motion_fit_batch`)."""
+    a, e = win_ptr[w], win_ptr[w + 1]
+    q = np.empty((e - a, baseline_order + 1))
+    _baseline_basis_into(tau[a:e], baseline_order, q)
+    for j in range(pos0.shape[0]):
+        if not active[w, j]:
+            continue
+        d0, d1 = disc_ptr[j], disc_ptr[j + 1]
+        for s in range(theta0.shape[2]):
+            rss[w, j, s] = _lm(
+                tau[a:e],
+                z[a:e],
+                pos0[j, a:e],
+                rot[a:e],
+                offsets[d0:d1],
+                ca[d0:d1],
+                cd[d0:d1],
+                origin,
+                step,
+                prod,
+                scale,
+                q,
+                sigma,
+                theta0[w, j, s],
+                pmean,
+                pw,
+                lo[w, j, s],
+                hi[w, j, s],
+                max_iter,
+                theta[w, j, s],
+                h[w, j, s],
+                m[j, s, a:e],
+            )
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def motion_fit_batch(
     win_ptr: Any,
@@ -651,7 +728,12 @@ def motion_fit_batch(
     max_iter: int,
 ) -> Any:  # pragma: no cover - compiled
     """All motion-model fits of a detection in one call: W windows x M marker hypotheses x
-    S starts, each a :func:`motion_fit`.
+    S starts, each a :func:`motion_fit`; the windows in parallel (``numba.prange``).
+
+    The windows are independent and write disjoint slices, so the bits are those of the
+    serial loop (:func:`motion_fit_batch_serial`, the same fits one after another: for
+    callers in a background thread, since numba's ``workqueue`` threading layer aborts when
+    two threads launch parallel work at once).
 
     Parameters
     ----------
@@ -672,48 +754,102 @@ def motion_fit_batch(
         as :func:`motion_fit`, ``m`` on the concatenated samples.
     """
     n_win = win_ptr.size - 1
-    n_mk = pos0.shape[0]
-    n_start = theta0.shape[2]
-    npar = theta0.shape[3]
-    theta = np.full((n_win, n_mk, n_start, npar), np.nan)
-    h = np.full((n_win, n_mk, n_start, npar, npar), np.nan)
-    rss = np.full((n_win, n_mk, n_start), np.inf)
-    m = np.zeros((n_mk, n_start, tau.size), np.complex128)
-    # the windows are independent and write disjoint slices: one per thread, in any order,
-    # gives the same bits as the serial loop
+    theta, h, rss, m = _batch_outputs(
+        n_win, pos0.shape[0], theta0.shape[2], theta0.shape[3], tau.size
+    )
     for w in numba.prange(n_win):
-        a, e = win_ptr[w], win_ptr[w + 1]
-        q = np.empty((e - a, baseline_order + 1))
-        _baseline_basis_into(tau[a:e], baseline_order, q)
-        for j in range(n_mk):
-            if not active[w, j]:
-                continue
-            d0, d1 = disc_ptr[j], disc_ptr[j + 1]
-            for s in range(n_start):
-                rss[w, j, s] = _lm(
-                    tau[a:e],
-                    z[a:e],
-                    pos0[j, a:e],
-                    rot[a:e],
-                    offsets[d0:d1],
-                    ca[d0:d1],
-                    cd[d0:d1],
-                    origin,
-                    step,
-                    prod,
-                    scale,
-                    q,
-                    sigma,
-                    theta0[w, j, s],
-                    pmean,
-                    pw,
-                    lo[w, j, s],
-                    hi[w, j, s],
-                    max_iter,
-                    theta[w, j, s],
-                    h[w, j, s],
-                    m[j, s, a:e],
-                )
+        _fit_window(
+            w,
+            win_ptr,
+            tau,
+            z,
+            rot,
+            pos0,
+            active,
+            disc_ptr,
+            offsets,
+            ca,
+            cd,
+            origin,
+            step,
+            prod,
+            scale,
+            baseline_order,
+            sigma,
+            theta0,
+            pmean,
+            pw,
+            lo,
+            hi,
+            max_iter,
+            theta,
+            h,
+            rss,
+            m,
+        )
+    return theta, h, rss, m
+
+
+@numba.njit(cache=True, nogil=True)
+def motion_fit_batch_serial(
+    win_ptr: Any,
+    tau: Any,
+    z: Any,
+    rot: Any,
+    pos0: Any,
+    active: Any,
+    disc_ptr: Any,
+    offsets: Any,
+    ca: Any,
+    cd: Any,
+    origin: Any,
+    step: float,
+    prod: Any,
+    scale: complex,
+    baseline_order: int,
+    sigma: float,
+    theta0: Any,
+    pmean: Any,
+    pw: Any,
+    lo: Any,
+    hi: Any,
+    max_iter: int,
+) -> Any:  # pragma: no cover - compiled
+    """:func:`motion_fit_batch` one window after another (same arguments, same bits)."""
+    n_win = win_ptr.size - 1
+    theta, h, rss, m = _batch_outputs(
+        n_win, pos0.shape[0], theta0.shape[2], theta0.shape[3], tau.size
+    )
+    for w in range(n_win):
+        _fit_window(
+            w,
+            win_ptr,
+            tau,
+            z,
+            rot,
+            pos0,
+            active,
+            disc_ptr,
+            offsets,
+            ca,
+            cd,
+            origin,
+            step,
+            prod,
+            scale,
+            baseline_order,
+            sigma,
+            theta0,
+            pmean,
+            pw,
+            lo,
+            hi,
+            max_iter,
+            theta,
+            h,
+            rss,
+            m,
+        )
     return theta, h, rss, m
 
 

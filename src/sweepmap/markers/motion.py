@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -319,7 +320,12 @@ def _fit_axis(
     hi[..., 2:] = np.array([0.5, 0.05, 3.0, 1.0, 0.5])
     disc = [terms[mid] for mid in mids]
     disc_ptr = np.concatenate([[0], np.cumsum([len(d[0]) for d in disc])]).astype(np.int64)
-    theta, h, rss, m = kernel.motion_fit_batch(
+    # parallel over the windows from the main thread only: a background thread (the live
+    # worker, a batch task) may run beside another parallel kernel, which numba's workqueue
+    # threading layer does not survive; both give the same bits
+    in_main = threading.current_thread() is threading.main_thread()
+    batch = kernel.motion_fit_batch if in_main else kernel.motion_fit_batch_serial
+    theta, h, rss, m = batch(
         win_ptr,
         tau_all,
         z_all,

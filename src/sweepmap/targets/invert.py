@@ -327,6 +327,10 @@ class DipoleFit:
         large; thesis section 5.1.1).
     converged : bool -- the optimiser converged, not onto a depth bound.
     message : str
+    coefficient_cov : (2k, 2k) float or None, m^6 -- covariance of (Re, Im) of the k linear
+        moment coefficients (k = 1 isotropic; 6 for a tensor, ``ee, nn, uu, en, eu, nu``),
+        marginal over the position and the baseline, in the noise model's units (not scaled
+        by ``chi2_dof``); None for a failed fit.
     """
 
     position_n: FloatArray
@@ -344,6 +348,7 @@ class DipoleFit:
     height_span: float
     converged: bool
     message: str
+    coefficient_cov: FloatArray | None = None
 
     @property
     def depth(self) -> float:
@@ -768,6 +773,7 @@ def _fit_once(
         height_span=span,
         converged=ok and not at_bound,
         message=msg,
+        coefficient_cov=st.cov_c,
     )
 
 

@@ -20,7 +20,15 @@ import numpy as np
 import xarray as xr
 
 from sweepmap.physics import head as headmod
-from sweepmap.targets.classify import ThreatClassifier, features_from_inversion
+from sweepmap.targets.classify import (
+    CANNOT_ANALYSE,
+    CANNOT_DECIDE,
+    DIG,
+    LIKELY_CLUTTER,
+    ThreatClassifier,
+    features_from_inversion,
+)
+from sweepmap.targets.evidence import TensorLikelihood
 from sweepmap.targets.find import Anomalies, find_anomalies
 from sweepmap.targets.invert import (
     DipoleFit,
@@ -78,6 +86,58 @@ def default_classifier(head: HeadConfig, carriers_hz: tuple[float, ...] = ()) ->
     survey), fitted once per process (a few seconds: it draws the library through the physics
     and calibrates the safety threshold)."""
     return ThreatClassifier(head=head, carriers_hz=carriers_hz).fit()
+
+
+@functools.lru_cache(maxsize=8)
+def _tensor_likelihood(
+    classifier: ThreatClassifier, frequency_hz: float
+) -> TensorLikelihood | None:
+    """The library of ``classifier`` seen through tensor fits (None: trained on examples)."""
+    if len(classifier.library_) == 0:
+        return None
+    return TensorLikelihood().fit(classifier, frequency_hz)
+
+
+def _with_tensor_evidence(
+    fits: Sequence[DipoleFit],
+    frequency_hz: float,
+    clf: ThreatClassifier,
+    p_threat: np.ndarray,
+    category: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """p_threat and categories with the tensor fits scored under their own covariance.
+
+    A tensor fit's ``p_threat`` is that of :class:`~sweepmap.targets.evidence.TensorLikelihood`
+    (the classifier's assumed feature noise is wrong in kind for a tensor: docs/targets.md).
+    A target is likely-clutter only when the classifier's rule *and* the per-target test
+    (``p_threat`` below the threshold that keeps the classifier's recall of mines measured
+    with this covariance, features known) both allow it: a release needs both models.
+    """
+    rows = [
+        k
+        for k, f in enumerate(fits)
+        if f.tensor is not None
+        and f.coefficient_cov is not None
+        and f.coefficient_cov.shape == (12, 12)
+        and category[k] != CANNOT_ANALYSE
+    ]
+    like = _tensor_likelihood(clf, float(frequency_hz)) if rows else None
+    if like is None:
+        return p_threat, category
+    ev = like.evaluate(
+        np.array([fits[k].tensor for k in rows]),
+        np.array([fits[k].coefficient_cov for k in rows]),
+        np.array([fits[k].chi2_dof for k in rows], float),
+    )
+    p, cat = p_threat.copy(), category.astype(object)
+    for i, k in enumerate(rows):
+        if not np.isfinite(ev.p_threat[i]):
+            continue
+        p[k] = ev.p_threat[i]
+        if category[k] == LIKELY_CLUTTER and ev.releasable[i]:
+            continue
+        cat[k] = DIG if p[k] >= clf.dig_threshold else CANNOT_DECIDE
+    return p, np.asarray(cat.astype(str))
 
 
 def characterise_targets(
@@ -271,12 +331,13 @@ def _dig_list(
     snr = np.array([f.snr for f in fits], dtype=float)
     ok = np.array([f.converged and np.all(np.isfinite(f.position_n)) for f in fits], dtype=bool)
     if spectra is not None and clf.carriers_hz:
-        features = features_from_inversion(
-            pol, principal, snr, spectra.features(), spectra.snr
-        )
+        features = features_from_inversion(pol, principal, snr, spectra.features(), spectra.snr)
     else:
         features = features_from_inversion(pol, principal, snr)
     cls = clf.classify(features, ok)
+    p_threat, category = _with_tensor_evidence(
+        fits, frequency_hz, clf, np.asarray(cls.p_threat, float), np.asarray(cls.category, str)
+    )
     material = np.full(n, "unknown", dtype=object)
     diameter = np.full(n, np.nan)
     for k, f in enumerate(fits):
@@ -293,8 +354,8 @@ def _dig_list(
         snr=snr,
         material=material.astype(str),
         diameter=diameter,
-        p_threat=np.asarray(cls.p_threat, float),
-        category=np.asarray(cls.category, str),
+        p_threat=p_threat,
+        category=category,
         label=np.asarray(cls.label, str),
         fit_rmse=np.array([f.fit_rmse for f in fits], float),
         area_m2=np.full(n, np.nan),
