@@ -626,48 +626,48 @@ def motion_fit(
 
 
 @numba.njit(cache=True, nogil=True)
-def _batch_outputs(
-    n_win: int, n_mk: int, n_start: int, npar: int, n: int
-) -> Any:  # pragma: no cover - compiled
+def _batch_outputs(inputs: Any) -> Any:  # pragma: no cover - compiled
     """The output arrays of a batch, filled with the values of a hypothesis not fitted."""
+    n_win = inputs[0].size - 1
+    n_mk, n_pts = inputs[4].shape[0], inputs[1].size  # pos0 (M, N, 3), tau (N,)
+    n_start, npar = inputs[16].shape[2], inputs[16].shape[3]  # theta0 (W, M, S, 7)
     theta = np.full((n_win, n_mk, n_start, npar), np.nan)
     h = np.full((n_win, n_mk, n_start, npar, npar), np.nan)
     rss = np.full((n_win, n_mk, n_start), np.inf)
-    m = np.zeros((n_mk, n_start, n), np.complex128)
+    m = np.zeros((n_mk, n_start, n_pts), np.complex128)
     return theta, h, rss, m
 
 
 @numba.njit(cache=True, nogil=True)
 def _fit_window(
-    w: int,
-    win_ptr: Any,
-    tau: Any,
-    z: Any,
-    rot: Any,
-    pos0: Any,
-    active: Any,
-    disc_ptr: Any,
-    offsets: Any,
-    ca: Any,
-    cd: Any,
-    origin: Any,
-    step: float,
-    prod: Any,
-    scale: complex,
-    baseline_order: int,
-    sigma: float,
-    theta0: Any,
-    pmean: Any,
-    pw: Any,
-    lo: Any,
-    hi: Any,
-    max_iter: int,
-    theta: Any,
-    h: Any,
-    rss: Any,
-    m: Any,
+    w: int, inputs: Any, theta: Any, h: Any, rss: Any, m: Any
 ) -> None:  # pragma: no cover - compiled
-    """Every hypothesis and start of window ``w`` (see :func:`motion_fit_batch`)."""
+    """Every hypothesis and start of window ``w`` (``inputs`` and outputs as
+    :func:`motion_fit_batch`)."""
+    (
+        win_ptr,
+        tau,
+        z,
+        rot,
+        pos0,
+        active,
+        disc_ptr,
+        offsets,
+        ca,
+        cd,
+        origin,
+        step,
+        prod,
+        scale,
+        baseline_order,
+        sigma,
+        theta0,
+        pmean,
+        pw,
+        lo,
+        hi,
+        max_iter,
+    ) = inputs
     a, e = win_ptr[w], win_ptr[w + 1]
     q = np.empty((e - a, baseline_order + 1))
     _baseline_basis_into(tau[a:e], baseline_order, q)
@@ -703,30 +703,7 @@ def _fit_window(
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def motion_fit_batch(
-    win_ptr: Any,
-    tau: Any,
-    z: Any,
-    rot: Any,
-    pos0: Any,
-    active: Any,
-    disc_ptr: Any,
-    offsets: Any,
-    ca: Any,
-    cd: Any,
-    origin: Any,
-    step: float,
-    prod: Any,
-    scale: complex,
-    baseline_order: int,
-    sigma: float,
-    theta0: Any,
-    pmean: Any,
-    pw: Any,
-    lo: Any,
-    hi: Any,
-    max_iter: int,
-) -> Any:  # pragma: no cover - compiled
+def motion_fit_batch(inputs: Any) -> Any:  # pragma: no cover - compiled
     """All motion-model fits of a detection in one call: W windows x M marker hypotheses x
     S starts, each a :func:`motion_fit`; the windows in parallel (``numba.prange``).
 
@@ -737,6 +714,10 @@ def motion_fit_batch(
 
     Parameters
     ----------
+    inputs : tuple
+        ``(win_ptr, tau, z, rot, pos0, active, disc_ptr, offsets, ca, cd, origin, step, prod,
+        scale, baseline_order, sigma, theta0, pmean, pw, lo, hi, max_iter)``: one tuple, so
+        that the parallel and the serial driver share one signature.
     win_ptr : (W + 1,) int -- window ``w`` is samples ``win_ptr[w]:win_ptr[w + 1]`` of the
         concatenated per-sample arrays below.
     tau, z, rot : (N,), (N,) complex, (N, 3, 3) -- time from the window's reference [s], the
@@ -753,103 +734,19 @@ def motion_fit_batch(
     theta : (W, M, S, 7); h : (W, M, S, 7, 7); rss : (W, M, S); m : (M, S, N) complex --
         as :func:`motion_fit`, ``m`` on the concatenated samples.
     """
-    n_win = win_ptr.size - 1
-    theta, h, rss, m = _batch_outputs(
-        n_win, pos0.shape[0], theta0.shape[2], theta0.shape[3], tau.size
-    )
+    n_win = inputs[0].size - 1
+    theta, h, rss, m = _batch_outputs(inputs)
     for w in numba.prange(n_win):
-        _fit_window(
-            w,
-            win_ptr,
-            tau,
-            z,
-            rot,
-            pos0,
-            active,
-            disc_ptr,
-            offsets,
-            ca,
-            cd,
-            origin,
-            step,
-            prod,
-            scale,
-            baseline_order,
-            sigma,
-            theta0,
-            pmean,
-            pw,
-            lo,
-            hi,
-            max_iter,
-            theta,
-            h,
-            rss,
-            m,
-        )
+        _fit_window(w, inputs, theta, h, rss, m)
     return theta, h, rss, m
 
 
 @numba.njit(cache=True, nogil=True)
-def motion_fit_batch_serial(
-    win_ptr: Any,
-    tau: Any,
-    z: Any,
-    rot: Any,
-    pos0: Any,
-    active: Any,
-    disc_ptr: Any,
-    offsets: Any,
-    ca: Any,
-    cd: Any,
-    origin: Any,
-    step: float,
-    prod: Any,
-    scale: complex,
-    baseline_order: int,
-    sigma: float,
-    theta0: Any,
-    pmean: Any,
-    pw: Any,
-    lo: Any,
-    hi: Any,
-    max_iter: int,
-) -> Any:  # pragma: no cover - compiled
+def motion_fit_batch_serial(inputs: Any) -> Any:  # pragma: no cover - compiled
     """:func:`motion_fit_batch` one window after another (same arguments, same bits)."""
-    n_win = win_ptr.size - 1
-    theta, h, rss, m = _batch_outputs(
-        n_win, pos0.shape[0], theta0.shape[2], theta0.shape[3], tau.size
-    )
-    for w in range(n_win):
-        _fit_window(
-            w,
-            win_ptr,
-            tau,
-            z,
-            rot,
-            pos0,
-            active,
-            disc_ptr,
-            offsets,
-            ca,
-            cd,
-            origin,
-            step,
-            prod,
-            scale,
-            baseline_order,
-            sigma,
-            theta0,
-            pmean,
-            pw,
-            lo,
-            hi,
-            max_iter,
-            theta,
-            h,
-            rss,
-            m,
-        )
+    theta, h, rss, m = _batch_outputs(inputs)
+    for w in range(inputs[0].size - 1):
+        _fit_window(w, inputs, theta, h, rss, m)
     return theta, h, rss, m
 
 
