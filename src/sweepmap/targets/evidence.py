@@ -47,6 +47,7 @@ from sweepmap.targets.classify import (
     _shape_features,
     wrap_phase,
 )
+from sweepmap.targets.invert import _principal
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -78,15 +79,10 @@ def tensor_features(tensor: ComplexArray) -> FloatArray:
     """(N, 4) classifier features of (N, 3, 3) tensors as a tensor fit reports them.
 
     ``log10 |trace / 3|``, its wrapped phase, elongation and flatness of the principal
-    moments; the principal axes are those of the real or the imaginary part, whichever is
-    larger (as :func:`sweepmap.targets.invert._principal`, vectorised).
+    moments (:func:`sweepmap.targets.invert._principal`, batched).
     """
     t = np.asarray(tensor, complex).reshape(-1, 3, 3)
-    use_re = np.linalg.norm(t.real, axis=(1, 2)) >= np.linalg.norm(t.imag, axis=(1, 2))
-    part = np.where(use_re[:, None, None], t.real, t.imag)
-    _, vec = np.linalg.eigh(0.5 * (part + np.swapaxes(part, 1, 2)))
-    diag = np.einsum("nji,njk,nki->ni", vec, t, vec)
-    diag = np.take_along_axis(diag, np.argsort(-np.abs(diag), axis=1), axis=1)
+    diag = _principal(t)
     m = np.trace(t, axis1=1, axis2=2) / 3.0
     elong, flat = _shape_features(diag)
     with np.errstate(divide="ignore"):

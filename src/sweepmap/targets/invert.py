@@ -403,18 +403,20 @@ class _Problem:
 
 
 def _principal(tensor: ComplexArray) -> ComplexArray:
-    """Principal moments of a complex symmetric tensor, largest ``|.|`` first.
+    """Principal moments of complex symmetric tensors (..., 3, 3), largest ``|.|`` first.
 
     The axes are the eigenvectors of the real or the imaginary part, whichever is larger
     (for a body whose in-phase and quadrature responses share principal axes, as a spheroid's
-    do, both give the same axes); the moments are the diagonal of ``V^T M V``.
+    do, both give the same axes); the moments are the diagonal of ``V^T M V``. Batched over
+    the leading axes (:mod:`sweepmap.targets.evidence` features thousands at once).
     """
-    part = (
-        tensor.real if np.linalg.norm(tensor.real) >= np.linalg.norm(tensor.imag) else tensor.imag
-    )
-    _, vec = np.linalg.eigh(0.5 * (part + part.T))
-    diag = np.einsum("ji,jk,ki->i", vec, tensor, vec)
-    return np.asarray(diag[np.argsort(-np.abs(diag))], dtype=complex)
+    t = np.asarray(tensor, complex)
+    use_re = np.linalg.norm(t.real, axis=(-2, -1)) >= np.linalg.norm(t.imag, axis=(-2, -1))
+    part = np.where(use_re[..., None, None], t.real, t.imag)
+    _, vec = np.linalg.eigh(0.5 * (part + np.swapaxes(part, -1, -2)))
+    diag = np.einsum("...ji,...jk,...ki->...i", vec, t, vec)
+    order = np.argsort(-np.abs(diag), axis=-1)
+    return np.asarray(np.take_along_axis(diag, order, axis=-1), dtype=complex)
 
 
 def _nan_fit(n: int, span: float, noise: float, message: str) -> DipoleFit:
