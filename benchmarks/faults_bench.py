@@ -81,7 +81,7 @@ def faults_figures() -> dict[str, Any]:
     for seed in range(1, 5):
         session = simulate(load_scenario("pinpoint", seed=seed, duration_s=cat.DURATION_S))
         _, _, nav = markers_and_navigation(session, None)
-        run = cat.Run(session, None, nav, None)
+        run = cat.Run(session, None, nav, None, session, ())
         traj, truth = nav.best, session.truth
         t = np.asarray(traj.time)
         m = t > 5.0
@@ -142,7 +142,8 @@ def faults_section(figures: dict[str, Any]) -> str:
         f"`tests/test_reliability_faults.py` once: the `pinpoint` preset, "
         f"{figures['duration_s']:.0f} s, seed {figures['seed']}, the ADIS16405 calibrated from "
         "the `calibration` preset, one fault from `sweepmap.sim.faults`, through "
-        "`markers_and_navigation` and `image_session`. 'within 3 sigma': the fraction of "
+        "`pipeline_clock.check_detector_clock` (the markers and navigation) and "
+        "`image_session`. 'within 3 sigma': the fraction of "
         "epochs after the 5 s static whose smoothed easting and northing errors are both "
         "within 3 of their sds (the tests ask >= 90 % for the faults marked 'meets'); RMSE "
         "and sd of the smoothed horizontal coil-centre position. 'open': the sigma is not "

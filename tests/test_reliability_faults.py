@@ -31,6 +31,7 @@ from sweepmap.calibration.run import calibrate_session
 from sweepmap.imaging.quality import REASONS
 from sweepmap.markers import MarkerDetection
 from sweepmap.pipeline import ImagingResult, image_session, markers_and_navigation
+from sweepmap.pipeline_clock import ClockCheck, check_detector_clock
 from sweepmap.sim.faults import FaultSpec
 from sweepmap.sim.scenario import load_scenario
 from sweepmap.sim.simulate import simulate
@@ -51,10 +52,12 @@ WITHIN_3_SIGMA = 0.90
 
 
 class Run(NamedTuple):
-    session: Session
+    session: Session  # with the detector's stamps repaired (pipeline_clock)
     detection: MarkerDetection | None
     nav: NavigationResult
     imaging: ImagingResult | None
+    raw: Session  # as simulated
+    clock: tuple[ClockCheck, ...]
 
 
 @cache
@@ -67,13 +70,15 @@ def _run(faults: tuple[FaultSpec, ...]) -> Run:
     sc = dataclasses.replace(
         load_scenario("pinpoint", seed=SEED, duration_s=DURATION_S), faults=faults
     )
-    session = simulate(sc)
-    det, _, nav = markers_and_navigation(session, _calibration())
+    raw = simulate(sc)
+    cal = _calibration()
+    clock = check_detector_clock(raw, lambda s, p: markers_and_navigation(s, cal, progress=p))
+    session, det, nav = clock.session, clock.detection, clock.navigation
     try:
         imaging = image_session(session, nav.best)
     except ValueError:
         imaging = None
-    return Run(session, det, nav, imaging)
+    return Run(session, det, nav, imaging, raw, clock.checks)
 
 
 def _within_3_sigma(run: Run) -> float:
@@ -129,6 +134,7 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
     "detector saturated at 1 V": (FaultSpec("detector", "saturated", value=1.0),),
     "detector off 5 s": (FaultSpec("detector", "off", 20.0, 5.0),),
     "detector garbage 0.5 s": (FaultSpec("detector", "garbage", 30.0, 0.5),),
+    "detector clock jump 0.2 s": (FaultSpec("detector", "delayed", 30.0, math.inf, delay_s=0.2),),
     "missed marker": (FaultSpec("marker", "off", marker_id="M1"),),
     "displaced marker 0.3 m": (FaultSpec("marker", "wrong", marker_id="M1", offset_m=(0.3, 0.0)),),
     "false marker": (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),),
@@ -281,11 +287,6 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
         "a 30 mg jump is far outside the bias model; resets reopen the bias but the fixes "
         "stay rejected for most of the window",
     ),
-    "detector clock jump 0.2 s": (
-        (FaultSpec("detector", "delayed", 30.0, math.inf, delay_s=0.2),),
-        "one time offset is estimated per session: after the jump every marker fix is "
-        "0.2 s late and the sigma does not know it",
-    ),
     "no magnetometer at the start": (
         (FaultSpec("magnetometer", "off", 0.0, 20.0),),
         "without a heading at the alignment the yaw is unknown (sd pi) and the error-state "
@@ -293,7 +294,9 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
     ),
     "gyroscope hung 1 s": (
         (FaultSpec("gyroscope", "stuck", 25.0, 1.0),),
-        "a 1 s gap is bridged with an attitude sd of about 1 rad, beyond the linear filter",
+        "re-aligned after the gap (error 0.14 m, was 1.3 km), but the post-gap transient "
+        "(velocity and position sd of metres, yaw of degrees) leaves the yaw overconfident: "
+        "within 3 sigma on 86 %",
     ),
 }
 
@@ -315,10 +318,80 @@ def test_open_fault_sigma_is_honest(name: str) -> None:
     assert frac >= WITHIN_3_SIGMA, f"{name}: within 3 sigma on {frac:.1%} of epochs"
 
 
+def test_long_gyro_gap_is_realigned() -> None:
+    """GIVEN the gyroscope hung for 1 s (screened out: a 1 s IMU gap, attitude sd ~1 rad),
+    THEN the navigation re-aligns the head at the gap's end from the next half sweep (tilt
+    and compass heading: one gap_tilt group of three rows, fused), the attitude error right
+    after it is below 3 degrees, and the trajectory does not diverge (it did, by 1.3 km)."""
+    from sweepmap import rotations
+
+    run = _run(OPEN["gyroscope hung 1 s"][0])
+    tel = run.nav.telemetry
+    rows = tel.source == "gap_tilt"
+    assert rows.sum() == 3 and np.all(tel.fused[rows])
+    t_fix = float(tel.time[rows][0])
+    assert 25.9 < t_fix < 26.1
+    f, tt = run.nav.filtered, run.session.truth.trajectory
+    assert tt is not None
+    k = int(np.searchsorted(f.time, t_fix))
+    j = int(np.searchsorted(tt.time, f.time[k]))
+    err = rotations.angle_between(f.quat_nb[k], tt.quat_nb[j])
+    assert np.degrees(err) < 3.0
+    b = run.nav.best
+    truth = np.column_stack([np.interp(b.time, tt.time, tt.position_n[:, i]) for i in (0, 1)])
+    assert np.max(np.hypot(*(b.position_n[:, :2] - truth).T)) < 1.0
+
+
 def test_every_reason_has_a_flag_bit() -> None:
     bits = [b for _, b in REASONS]
     assert len(set(bits)) == len(bits)
     assert all(b & (b - 1) == 0 for b in bits)
+
+
+def test_clock_jump_is_told_from_a_dropout() -> None:
+    """GIVEN a +0.2 s jump of the detector's clock at 30 s, THEN the clock check calls the
+    gap a jump and moves the later stamps back by 0.2 s (to within the stamps' jitter), so
+    the repaired stamps follow the truth's; GIVEN a 5 s detector dropout, THEN it calls that
+    gap a dropout and keeps the stamps. Both by the marker rows' consistency, which must
+    differ clearly (a jump of 0.2 s puts the fixes 10 cm off at sweep speed)."""
+    jump = _run(HONEST["detector clock jump 0.2 s"])
+    assert [c.decision for c in jump.clock] == ["clock jump"]
+    (c,) = jump.clock
+    assert 30.2 <= c.time < 30.25 and abs(c.excess_s - 0.2) < 0.005  # (plus its latency)
+    assert c.consistent_moved >= 2 * max(c.consistent_kept, 1)
+    det_raw, det = jump.raw.detector, jump.session.detector
+    assert det_raw is not None and det is not None
+    after = det_raw.time >= c.time
+    np.testing.assert_allclose(det.time[after], det_raw.time[after] - c.excess_s)
+    np.testing.assert_array_equal(det.time[~after], det_raw.time[~after])
+    # the repaired stamps are continuous across the jump: one sample period
+    period = float(np.median(np.diff(det.time)))
+    k = int(np.argmax(after))
+    assert abs(det.time[k] - det.time[k - 1] - period) < 0.2 * period + 1e-4
+
+    drop = _run(HONEST["detector off 5 s"])
+    assert [c.decision for c in drop.clock] == ["dropout"]
+    (d,) = drop.clock
+    assert d.consistent_kept > d.consistent_moved
+    assert drop.session.detector is drop.raw.detector
+
+
+def test_clock_repair_survives_a_rerun(tmp_path: object) -> None:
+    """GIVEN the clock-jump run checkpointed as ``sweepmap process`` does, WHEN a rerun
+    reads the checkpoint with the session as read, THEN it gets the repaired stamps back
+    (a rerun from the imaging stage grids the samples where the navigation put them)."""
+    from pathlib import Path
+
+    from sweepmap.pipeline import _read_nav_checkpoint, _write_nav_checkpoint
+
+    run = _run(HONEST["detector clock jump 0.2 s"])
+    out = Path(str(tmp_path))
+    _write_nav_checkpoint(run.raw, run.nav, out, [(c.time, c.shift_s) for c in run.clock])
+    traj, session = _read_nav_checkpoint(run.raw, out)
+    assert session.detector is not None and run.session.detector is not None
+    np.testing.assert_array_equal(session.detector.time, run.session.detector.time)
+    np.testing.assert_array_equal(traj.time, run.nav.best.time)
+    assert "clock jump" in run.clock[0].describe()
 
 
 def test_clock_jump_is_reported_by_the_validator(tmp_path: object) -> None:
@@ -329,9 +402,9 @@ def test_clock_jump_is_reported_by_the_validator(tmp_path: object) -> None:
     from sweepmap.io.session import write_session
     from sweepmap.io.validate import validate_session
 
-    run = _run(OPEN["detector clock jump 0.2 s"][0])
+    run = _run(HONEST["detector clock jump 0.2 s"])
     path = Path(str(tmp_path)) / "s"
-    write_session(run.session, path)
+    write_session(run.raw, path)
     found = [
         f
         for f in validate_session(path)

@@ -220,6 +220,34 @@ def test_maps_nc_damaged(
     assert ds.attrs["spacing"] == ref.attrs["spacing"] and ds.attrs["method"] == "mean"
 
 
+def test_maps_nc_checksum_trailer(maps_nc: bytes, tmp_path: Path) -> None:
+    """GIVEN a maps file as written, THEN it ends with the SHA-256 trailer of every byte
+    before it; a flipped bit anywhere before it, or in its digest, is a MapsError naming the
+    checksum (checked before HDF5 parses the file); without the trailer the same bytes read
+    as the same maps (a netCDF reader that ignores it sees a plain file)."""
+    import hashlib
+
+    from sweepmap.imaging.output import CHECKSUM_TRAILER
+
+    body, tail = maps_nc[: -(len(CHECKSUM_TRAILER) + 65)], maps_nc[-(len(CHECKSUM_TRAILER) + 65) :]
+    assert tail == CHECKSUM_TRAILER + hashlib.sha256(body).hexdigest().encode() + b"\n"
+    for i in (len(body) // 3, len(body) - 1, len(body) + len(CHECKSUM_TRAILER) + 3):
+        raw = bytearray(maps_nc)
+        raw[i] ^= 0x10
+        path = tmp_path / f"flip{i}.nc"
+        path.write_bytes(bytes(raw))
+        with pytest.raises(MapsError, match="checksum"):
+            read_maps(path)
+    plain = tmp_path / "plain.nc"
+    plain.write_bytes(body)
+    ds = read_maps(plain)
+    np.testing.assert_array_equal(ds["re"].values, _maps()["re"].values)
+    cut = tmp_path / "cut.nc"
+    cut.write_bytes(maps_nc[:-20])
+    with pytest.raises(MapsError, match="trailer"):
+        read_maps(cut)
+
+
 def test_maps_nc_not_hdf5_or_missing(tmp_path: Path) -> None:
     (tmp_path / "maps.nc").write_bytes(b"not netCDF at all")
     with pytest.raises(MapsError, match="not a readable maps file"):

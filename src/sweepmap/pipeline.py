@@ -8,6 +8,7 @@ such in ``run.json`` rather than faked.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -67,9 +68,14 @@ def _session_fingerprint(session: Session) -> str:
     return h.hexdigest()[:32]
 
 
-def _write_nav_checkpoint(session: Session, nav: NavigationResult, out: Path) -> None:
-    import dataclasses
-
+def _write_nav_checkpoint(
+    session: Session,
+    nav: NavigationResult,
+    out: Path,
+    shifts: list[tuple[float, float]] | None = None,
+) -> None:
+    """``session`` as read; ``shifts`` the detector-clock repairs ``(time, shift_s)`` the
+    navigation was made with (:func:`sweepmap.pipeline_clock.apply_shifts`)."""
     import numpy as np
 
     path = out / NAV_CHECKPOINT
@@ -80,14 +86,17 @@ def _write_nav_checkpoint(session: Session, nav: NavigationResult, out: Path) ->
         path,
         fingerprint=np.array(_session_fingerprint(session)),
         smoothed=np.array(nav.smoothed is not None),
+        clock_shifts=np.array(shifts or [], float).reshape(-1, 2),
         **arrays,
     )
 
 
-def _read_nav_checkpoint(session: Session, out: Path) -> NavTrajectory:
-    import dataclasses
-
+def _read_nav_checkpoint(session: Session, out: Path) -> tuple[NavTrajectory, Session]:
+    """The checkpointed trajectory, and ``session`` (as read) with the detector-clock repairs
+    the navigation was made with applied again."""
     import numpy as np
+
+    from sweepmap.pipeline_clock import apply_shifts
 
     path = out / NAV_CHECKPOINT
     if not path.exists():
@@ -102,7 +111,9 @@ def _read_nav_checkpoint(session: Session, out: Path) -> NavTrajectory:
                     "pipeline (without --from)"
                 )
             names = [f.name for f in dataclasses.fields(NavTrajectory)]
-            return NavTrajectory(**{n: np.asarray(data[n]) for n in names})
+            traj = NavTrajectory(**{n: np.asarray(data[n]) for n in names})
+            shifts = data["clock_shifts"] if "clock_shifts" in data else np.zeros((0, 2))
+            return traj, apply_shifts(session, [(float(a), float(b)) for a, b in shifts])
     except (OSError, KeyError, ValueError) as exc:
         if isinstance(exc, RerunError):
             raise
@@ -283,11 +294,14 @@ def _stage_markers_navigation(
     result: RunResult,
     progress: Progress,
     config: ProcessConfig,
-) -> NavigationResult | None:
+) -> tuple[Session, NavigationResult | None]:
     """The markers and navigation stages: marker_fixes.csv, detection plots, trajectory.csv,
-    nav_status.csv (see :func:`markers_and_navigation`)."""
+    nav_status.csv (see :func:`markers_and_navigation`), with the detector's clock checked
+    at each gap of its stamps (:mod:`sweepmap.pipeline_clock`). Returns the session with the
+    detector's stamps repaired (the input when none was) and the navigation."""
     from sweepmap.markers import plot_detection, write_marker_fixes
     from sweepmap.navigation import write_nav_status, write_trajectory
+    from sweepmap.pipeline_clock import check_detector_clock
 
     source = ""
     templates = None
@@ -300,22 +314,35 @@ def _stage_markers_navigation(
             templates, source = marker_templates(session)
         except ValueError as exc:
             result.stages["markers"] = f"failed: {exc}"
+
+    def run(
+        s: Session, p: Progress
+    ) -> tuple[MarkerDetection | None, NavigationResult | None, NavigationResult]:
+        return markers_and_navigation(
+            s,
+            calibration,
+            templates=templates,
+            progress=p,
+            marker_config=config.markers,
+            nav_config=config.navigation,
+        )
+
+    raw = session
     try:
         if templates is None and session.markers and session.detector is not None:
             # no usable templates: navigate unaided rather than not at all
             det, nav = None, _unaided(session, calibration, progress, config)
+            shifts: list[tuple[float, float]] = []
         else:
-            det, _, nav = markers_and_navigation(
-                session,
-                calibration,
-                templates=templates,
-                progress=progress,
-                marker_config=config.markers,
-                nav_config=config.navigation,
-            )
+            clock = check_detector_clock(session, run, progress=progress)
+            session, det, nav = clock.session, clock.detection, clock.navigation
+            shifts = [(c.time, c.shift_s) for c in clock.checks if c.shift_s]
+            result.notes.extend(c.describe() for c in clock.checks)
+            if clock.checks:
+                result.details["detector_clock"] = [dataclasses.asdict(c) for c in clock.checks]
     except ValueError as exc:
         result.stages["navigation"] = f"failed: {exc}"
-        return None
+        return session, None
     if det is not None:
         write_marker_fixes(det.fixes, out / "marker_fixes.csv")
         result.outputs.append("marker_fixes.csv")
@@ -335,7 +362,7 @@ def _stage_markers_navigation(
         )
     write_trajectory(nav, out / "trajectory.csv")
     write_nav_status(nav, out / "nav_status.csv")
-    _write_nav_checkpoint(session, nav, out)
+    _write_nav_checkpoint(raw, nav, out, shifts)
     result.outputs += ["trajectory.csv", "nav_status.csv", "nav_resets.csv", NAV_CHECKPOINT]
     fused = ", ".join(f"{s.source} {s.n_fused}/{s.n_fused + s.n_rejected}" for s in nav.sources)
     kind = "smoothed" if nav.smoothed is not None else "filtered"
@@ -353,7 +380,7 @@ def _stage_markers_navigation(
         )
         details = result.details.setdefault("navigation", {})
         details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
-    return nav
+    return session, nav
 
 
 def _unaided(
@@ -420,9 +447,7 @@ def process(
     say = progress or (lambda step, fraction: None)
     t0 = time.perf_counter()
     if from_stage is not None:
-        return _rerun(
-            Path(session_path), Path(out_dir), from_stage, say, calibration, config, t0
-        )
+        return _rerun(Path(session_path), Path(out_dir), from_stage, say, calibration, config, t0)
     config_path = None
     if isinstance(config, str | Path):
         config_path, config = Path(config), load_process_config(config)
@@ -450,7 +475,9 @@ def process(
         _write_manifest(result, t0)
         return result
     # the navigation applies the calibration itself (and takes its noise figures)
-    nav = _stage_markers_navigation(session, cal, out_dir, result, _stage_progress(say, 2, 2), cfg)
+    session, nav = _stage_markers_navigation(
+        session, cal, out_dir, result, _stage_progress(say, 2, 2), cfg
+    )
     result.accuracy = _accuracy(session, nav)
     imaging = _stage_imaging(session, nav, out_dir, result, _stage_progress(say, 4), cfg)
     _stage_targets(session, imaging, out_dir, result, _stage_progress(say, 5), cfg)
@@ -814,7 +841,7 @@ def _rerun(
         config = load_process_config(config)
     cfg = config if config is not None else ProcessConfig()
     session = read_session(session_path)
-    traj = _read_nav_checkpoint(session, out_dir)
+    traj, session = _read_nav_checkpoint(session, out_dir)
     result = RunResult(session_path, out_dir, started=t0)
     first = STAGES.index(from_stage)
     old_stages = previous.get("stages", {})
@@ -835,7 +862,12 @@ def _rerun(
     if from_stage in ("imaging", "targets"):
         nav = _Checkpoint(traj)
         imaging = _stage_imaging(
-            session, nav, out_dir, result, _stage_progress(say, 4), cfg  # type: ignore[arg-type]
+            session,
+            nav,  # type: ignore[arg-type]
+            out_dir,
+            result,
+            _stage_progress(say, 4),
+            cfg,
         )
         if from_stage == "targets":
             result.notes.append("imaging recomputed from the checkpointed trajectory")

@@ -8,6 +8,7 @@ canvas of its own (no pyplot, no global backend change).
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,13 @@ from sweepmap.types import NavTrajectory
 __all__ = ["MapsError", "plot_maps", "read_maps", "write_maps"]
 
 _BOOL_VARIABLES = ("mask", "filled")
+#: Appended to every maps file, then the SHA-256 (hex) of every byte before it and a newline.
+#: HDF5 ignores bytes past its end of file, so netCDF readers (xarray, GDAL) read the file as
+#: usual; :func:`read_maps` checks the digest before the HDF5 library parses anything,
+#: because a damaged file can make that library loop for good (the fuzz test found one: a
+#: flipped bit in an attribute message, on which h5py never returned).
+CHECKSUM_TRAILER = b"\nSWEEPMAP-SHA256 "
+_TRAILER_LEN = len(CHECKSUM_TRAILER) + 64 + 1
 
 
 class MapsError(ValueError):
@@ -65,7 +73,26 @@ def write_maps(ds: xr.Dataset, path: str | Path) -> Path:
     out.attrs = attrs
     encoding = {name: {"fletcher32": True} for name in out.variables if out[name].size}
     out.to_netcdf(path, engine="h5netcdf", encoding=encoding)
+    path = Path(path)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest().encode()
+    with path.open("ab") as f:
+        f.write(CHECKSUM_TRAILER + digest + b"\n")
     return path
+
+
+def _check_trailer(path: Path) -> None:
+    """MapsError when the file's checksum trailer (:data:`CHECKSUM_TRAILER`) is damaged or
+    does not match; nothing when it matches or the file has none (another writer's file,
+    or one cut before it: HDF5 itself reports a cut inside its data)."""
+    data = path.read_bytes()
+    tail = data[-_TRAILER_LEN:]
+    if tail.startswith(CHECKSUM_TRAILER) and tail.endswith(b"\n"):
+        digest = tail[len(CHECKSUM_TRAILER) : -1]
+        if hashlib.sha256(data[:-_TRAILER_LEN]).hexdigest().encode() != digest:
+            raise MapsError(f"{path}: damaged (its SHA-256 checksum does not match)")
+        return
+    if b"SWEEPMAP-SHA256" in data[-2 * _TRAILER_LEN :]:
+        raise MapsError(f"{path}: damaged (its checksum trailer is cut or altered)")
 
 
 def read_maps(path: str | Path) -> xr.Dataset:
@@ -74,14 +101,16 @@ def read_maps(path: str | Path) -> xr.Dataset:
     Raises
     ------
     MapsError
-        Missing file, not netCDF-4/HDF5, damaged (a failed checksum, truncated), or without
-        the easting/northing grid (finite, strictly increasing cell centres).
+        Missing file, not netCDF-4/HDF5, damaged (the whole-file checksum of
+        :data:`CHECKSUM_TRAILER` or a variable's fails, truncated), or without the
+        easting/northing grid (finite, strictly increasing cell centres).
     """
     import h5py
 
     path = Path(path)
     if not path.is_file():
         raise MapsError(f"{path}: no such maps file")
+    _check_trailer(path)
     try:
         # h5py first: on a file that is not HDF5, h5netcdf leaves a half-built object that
         # complains when it is garbage-collected

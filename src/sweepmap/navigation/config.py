@@ -19,6 +19,7 @@ SOURCES: Final = (
     "static_velocity",
     "static_rate",
     "marker_height",
+    "gap_tilt",
 )
 (
     MARKER_POSITION,
@@ -29,6 +30,7 @@ SOURCES: Final = (
     STATIC_VELOCITY,
     STATIC_RATE,
     MARKER_HEIGHT,
+    GAP_TILT,
 ) = range(len(SOURCES))
 
 
@@ -111,6 +113,15 @@ class NavigationConfig:
     gap_time_scale_s : float, s -- a gap this short against the motion is bridged well by
         its end points: the gap variances scale as ``min(1, (h / scale)^2)^2`` (a quarter of
         a 1 Hz sweep; the interpolation error of smooth motion grows as h^2).
+    realign_gap_s : float, s -- after an IMU gap longer than this the head is re-aligned
+        from the specific force between the next two sweep turns and the magnetometer
+        (:mod:`~sweepmap.navigation.aiding.tilt`, source ``gap_tilt``). A 0.5 s gap is
+        bridged honestly without it (within 3 sigma on 100 % of the epochs, 98 % with it);
+        a 1 s gap is not (the trajectory diverged).
+    realign_search_s : float, s -- the two turns must follow the gap within this.
+    realign_tilt_sd : float, rad -- sigma of each horizontal component of that tilt (measured
+        against the simulator's truth at every pair of turns of 3 pinpoint sessions, 105
+        pairs: 0.0079 rad rms per component, 0.64 deg of tilt rms; 25 % margin).
     """
 
     acc_noise_density: float = 0.0049
@@ -164,6 +175,9 @@ class NavigationConfig:
     gap_acc_sd: float = 3.0
     gap_rate_sd: float = 1.0
     gap_time_scale_s: float = 0.25
+    realign_gap_s: float = 0.75
+    realign_search_s: float = 4.0
+    realign_tilt_sd: float = 0.01
 
     def gate_of(self, source: str) -> float:
         """The innovation gate [sigma] of ``source``."""

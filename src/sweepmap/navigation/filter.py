@@ -47,10 +47,12 @@ from sweepmap.navigation.aiding.rows import (
     KIND_POSITION,
     KIND_RANGE,
     KIND_RATE,
+    KIND_TILT,
     KIND_TURN,
     KIND_VELOCITY,
 )
 from sweepmap.navigation.aiding.static import rate_model
+from sweepmap.navigation.aiding.tilt import tilt_model
 from sweepmap.navigation.aiding.turns import turn_model
 from sweepmap.navigation.aiding.velocity import velocity_model
 from sweepmap.navigation.strapdown import midpoint_weights_into, strapdown_step_inplace
@@ -98,6 +100,8 @@ def _model(  # type: ignore[no-untyped-def]
         return rate_model(x, r, par, z, w_ie, h)
     if kind == KIND_RANGE:
         return range_model(x, r, par, z, lever, h)
+    if kind == KIND_TILT:
+        return tilt_model(x, r, par, h)
     return magnetometer_model(x, r, par, h)
 
 
@@ -112,6 +116,8 @@ def _reset_block(kind: int) -> tuple[int, int]:
         return 12, 15
     if kind == KIND_RANGE:
         return 2, 3
+    if kind == KIND_TILT:
+        return 6, 8
     return 8, 9
 
 

@@ -22,7 +22,8 @@ from sweepmap.navigation.aiding.markers import marker_control
 from sweepmap.navigation.aiding.ranging import MAX_SENSORS, range_control
 from sweepmap.navigation.aiding.rows import Rows, concatenate
 from sweepmap.navigation.aiding.static import detect_static, static_control
-from sweepmap.navigation.aiding.turns import turn_control
+from sweepmap.navigation.aiding.tilt import tilt_control
+from sweepmap.navigation.aiding.turns import detect_turns, turn_control
 from sweepmap.navigation.config import SOURCES, NavigationConfig
 from sweepmap.navigation.screen import screen_imu
 from sweepmap.navigation.strapdown import N_ERROR, N_NOMINAL
@@ -224,6 +225,20 @@ def prepare(
         turn_rows = turn_control(time, gyro_b, acc_b, static, config)
         turns = turn_rows.time
         tables.append(turn_rows)
+    # re-levelling after long IMU gaps (it needs the turns, and uses them whether or not
+    # their zero-velocity rows are fused)
+    turns_all = turns if config.use_turn_zupt else detect_turns(time, gyro_b, acc_b, config)
+    tables.append(
+        tilt_control(
+            time,
+            gyro_b,
+            acc_b,
+            turns_all,
+            config,
+            mag_b if config.use_magnetometer else None,
+            field_n,
+        )
+    )
     if config.use_range:
         tables.append(range_control(session.range, session.config.range_sensors, time, config))
     if config.use_magnetometer:

@@ -67,19 +67,17 @@ def read_maps(out_dir: Path) -> xr.Dataset | None:
 
     ``mask`` is returned as bool (netCDF stores it as a small integer).
     """
+    from sweepmap.imaging.output import MapsError
+    from sweepmap.imaging.output import read_maps as read_maps_file
+
     path = Path(out_dir) / MAPS_NC
     if not path.is_file():
         return None
     try:
-        with xr.open_dataset(path) as ds:
-            maps = ds.load()
-    except (OSError, ValueError):
+        # the imaging stage's reader: checksums and grid checked, masks restored
+        return read_maps_file(path)
+    except MapsError:
         return None
-    if "easting" not in maps.coords or "northing" not in maps.coords:
-        return None
-    if "mask" in maps:
-        maps["mask"] = maps["mask"].fillna(0).astype(bool)
-    return maps
 
 
 def marker_plots(out_dir: Path) -> list[Path]:
