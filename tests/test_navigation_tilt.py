@@ -85,6 +85,37 @@ def test_up_between_turns_matches_the_truth() -> None:
     assert rms < np.sqrt(2.0) * cfg.realign_tilt_sd
 
 
+@pytest.mark.parametrize("seed", (5, 6, 7))
+def test_deferred_heading_when_the_compass_is_off_at_the_start(seed: int) -> None:
+    """GIVEN a magnetometer that reads nothing for the first 20 s (the static start
+    included), THEN the initial heading comes from the first half sweep it reads, carried
+    back with the gyro: within 3 sigma of the truth, and the sigma a few degrees (it was
+    +-pi, from which the error-state filter converged to a wrong heading)."""
+    import dataclasses
+
+    from sweepmap.sim.faults import FaultSpec
+    from sweepmap.sim.scenario import load_scenario
+    from sweepmap.sim.simulate import simulate
+
+    sc = load_scenario("pinpoint", seed=seed, duration_s=40.0)
+    sc = dataclasses.replace(
+        sc,
+        reference_passes=(),
+        detector=dataclasses.replace(sc.detector, enabled=False),
+        faults=(FaultSpec("magnetometer", "off", 0.0, 20.0),),
+    )
+    s = simulate(sc)
+    assert s.truth is not None
+    prep = prepare(s, None, nb.device_calibration(), NavigationConfig())
+    tt = s.truth.trajectory
+    yaw0 = rotations.to_euler(prep.x0[6:10])[0]
+    yaw_true = rotations.to_euler(tt.quat_nb[int(np.searchsorted(tt.time, prep.time[0]))])[0]
+    err = float(np.angle(np.exp(1j * (yaw0 - yaw_true))))
+    sd = float(np.sqrt(prep.p0[8, 8]))
+    assert sd < np.radians(5.0)
+    assert abs(err) < 3.0 * sd
+
+
 def test_no_rows_without_a_long_gap() -> None:
     """A session without an IMU gap longer than ``realign_gap_s`` has no re-alignment rows
     (the fault-free navigation is unchanged by the source)."""

@@ -128,6 +128,7 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
     "accelerometer garbage 0.5 s": (FaultSpec("accelerometer", "garbage", 25.0, 0.5),),
     "magnetometer disturbed +30 uT": (FaultSpec("magnetometer", "wrong", 10.0, 30.0, value=30.0),),
     "magnetometer off 10-30 s": (FaultSpec("magnetometer", "off", 10.0, 20.0),),
+    "no magnetometer at the start": (FaultSpec("magnetometer", "off", 0.0, 20.0),),
     "range sensors off 20 s": (FaultSpec("range", "off", 15.0, 20.0),),
     "range stuck 10 s": (FaultSpec("range", "stuck", 15.0, 10.0),),
     "range garbage 5 s": (FaultSpec("range", "garbage", 15.0, 5.0),),
@@ -286,11 +287,6 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
         (FaultSpec("accelerometer", "wrong", 20.0, 20.0, value=0.3),),
         "a 30 mg jump is far outside the bias model; resets reopen the bias but the fixes "
         "stay rejected for most of the window",
-    ),
-    "no magnetometer at the start": (
-        (FaultSpec("magnetometer", "off", 0.0, 20.0),),
-        "without a heading at the alignment the yaw is unknown (sd pi) and the error-state "
-        "filter converges to a wrong heading",
     ),
     "gyroscope hung 1 s": (
         (FaultSpec("gyroscope", "stuck", 25.0, 1.0),),

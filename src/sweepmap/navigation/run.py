@@ -22,7 +22,7 @@ from sweepmap.navigation.aiding.markers import marker_control
 from sweepmap.navigation.aiding.ranging import MAX_SENSORS, range_control
 from sweepmap.navigation.aiding.rows import Rows, concatenate
 from sweepmap.navigation.aiding.static import detect_static, static_control
-from sweepmap.navigation.aiding.tilt import tilt_control
+from sweepmap.navigation.aiding.tilt import deferred_heading, tilt_control
 from sweepmap.navigation.aiding.turns import detect_turns, turn_control
 from sweepmap.navigation.config import SOURCES, NavigationConfig
 from sweepmap.navigation.screen import screen_imu
@@ -179,8 +179,28 @@ def prepare(
         yaw_var = al.covariance[0, 0] + config.yaw_sd**2
     else:
         pitch, roll = level(acc_mean)
-        quat0 = rotations.from_euler(0.0, float(pitch), float(roll))
-        yaw_var = math.pi**2
+        yaw0, yaw_var = 0.0, math.pi**2
+        if mag_b is not None and config.use_magnetometer and field_n is not None:
+            # the compass did not read at the start: the heading of the first half sweep it
+            # reads undisturbed, carried back with the gyro (bias: the static mean, whose
+            # residual drifts by the bias instability; else the turn-on bias sd)
+            at_rest = bool(static[sl].all())
+            b0 = gyro_b[sl].mean(axis=0) if at_rest else np.zeros(3)
+            drift = float(np.max(noise.gyro_bias_instability)) if at_rest else gyro_bias_sd
+            found = deferred_heading(
+                time,
+                gyro_b - b0,
+                acc_b,
+                mag_b,
+                field_n,
+                detect_turns(time, gyro_b, acc_b, config),
+                sl.start,
+                config,
+                drift,
+            )
+            if found is not None:
+                yaw0, yaw_var = found[0], found[1] ** 2 + config.yaw_sd**2
+        quat0 = rotations.from_euler(yaw0, float(pitch), float(roll))
     r0 = rotations.as_matrix(quat0)
 
     # initial coil-centre position

@@ -36,6 +36,11 @@ Control. One group per IMU step longer than ``realign_gap_s``, at the first samp
 it, when two turns follow within ``realign_search_s`` with no other gap before the second.
 Non-causal (it uses the next half sweep), so the live filter has no such rows.
 
+The same TRIAD gives the initial heading when the compass did not read during the static
+start (:func:`deferred_heading`): the first undisturbed half sweep, carried back to the
+start with the gyro, instead of a heading unknown to +-pi that the error-state filter
+cannot recover from (it converges to a wrong one).
+
 Row parameters: ``par[0:4]`` the measured attitude ``quat_nb`` at the row's epoch (TRIAD;
 tilt only: the minimal rotation taking the measured up onto the vertical, yaw unmeasured),
 ``par[4]`` the component (0 east, 1 north, 2 up), ``par[5]`` 1 when the yaw is measured.
@@ -46,6 +51,7 @@ section 14.3.2), specialised to the sweep's zero-velocity turns.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -61,11 +67,13 @@ from sweepmap.types import FloatArray
 def _relative_rotations(gyro_b: FloatArray, time: FloatArray, a: int, b: int) -> FloatArray:
     """(b - a + 1, 3, 3) ``R_a^T R_k`` for k in [a, b]: the body axes at k in those at a,
     from the gyro (rectangular rule, the rate of the interval's start)."""
+    steps = rotations.as_matrix(
+        rotations.from_rotvec(gyro_b[a:b] * np.diff(time[a : b + 1])[:, None])
+    ).reshape(-1, 3, 3)
     out = np.empty((b - a + 1, 3, 3))
     out[0] = np.eye(3)
-    for k in range(a + 1, b + 1):
-        step = rotations.as_matrix(rotations.from_rotvec(gyro_b[k - 1] * (time[k] - time[k - 1])))
-        out[k - a] = out[k - a - 1] @ step
+    for k in range(b - a):
+        out[k + 1] = out[k] @ steps[k]
     return out
 
 
@@ -169,6 +177,50 @@ def tilt_control(
         np.asarray(pars, float),
         time[ep],
     )
+
+
+def deferred_heading(
+    time: FloatArray,
+    gyro_b: FloatArray,
+    acc_b: FloatArray,
+    mag_b: FloatArray,
+    field_n: FloatArray,
+    turns: FloatArray,
+    k_start: int,
+    config: NavigationConfig,
+    drift_rate: float,
+) -> tuple[float, float] | None:
+    """(yaw [rad], its sd [rad]) at sample ``k_start`` from the first half sweep after it
+    over which the magnetometer reads undisturbed, or None when there is none.
+
+    For a compass that did not read at the static start (a dropout, a late sensor): the
+    attitude at the first turn pair with every magnetometer sample finite and of the
+    reference magnitude (``mag_field_tolerance``) is that of TRIAD (:func:`triad`: the up
+    direction from the specific force between the turns, the mean field), carried back to
+    ``k_start`` with the gyro (``gyro_b`` bias-corrected by the caller). The sd is the
+    compass's and the tilt's leak (as the re-alignment rows') and the gyro's drift over the
+    interval, ``drift_rate`` [rad/s] times its length.
+    """
+    ref = float(np.linalg.norm(field_n))
+    inclination = math.atan2(-field_n[2], math.hypot(field_n[0], field_n[1]))
+    sd0 = math.hypot(config.mag_heading_sd, config.realign_tilt_sd * math.tan(inclination))
+    for t1, t2 in itertools.pairwise(turns):
+        if t1 <= time[k_start] or t2 - t1 > config.realign_search_s:
+            continue
+        k1, k2 = (int(i) for i in np.searchsorted(time, (t1, t2)))
+        if k2 - k1 < 3:
+            continue
+        m = np.asarray(mag_b[k1:k2], float)
+        if not np.isfinite(m).all() or not bool(
+            np.all(np.abs(np.linalg.norm(m, axis=1) - ref) < config.mag_field_tolerance * ref)
+        ):
+            continue
+        rel = _relative_rotations(gyro_b, time, k_start, k2)
+        up_b = _integrated_up(time, acc_b, rel, k_start, k1, k2)
+        m0 = np.einsum("kij,kj->i", rel[k1 - k_start : k2 - k_start], m) / (k2 - k1)
+        yaw, _, _ = rotations.to_euler(rotations.from_matrix(triad(up_b, m0, field_n)))
+        return float(yaw), math.hypot(sd0, drift_rate * float(time[k1] - time[k_start]))
+    return None
 
 
 @njit(cache=True)
