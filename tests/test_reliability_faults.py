@@ -125,6 +125,7 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
     "imu intermittent 4 s": (FaultSpec("gyroscope", "intermittent", 20.0, 4.0, period_s=0.2),),
     "imu slow 25 Hz for 10 s": (FaultSpec("accelerometer", "slow", 20.0, 10.0, factor=4),),
     "gyroscope stuck 0.3 s": (FaultSpec("gyroscope", "stuck", 25.0, 0.3),),
+    "gyroscope hung 1 s": (FaultSpec("gyroscope", "stuck", 25.0, 1.0),),
     "accelerometer garbage 0.5 s": (FaultSpec("accelerometer", "garbage", 25.0, 0.5),),
     "magnetometer disturbed +30 uT": (FaultSpec("magnetometer", "wrong", 10.0, 30.0, value=30.0),),
     "magnetometer off 10-30 s": (FaultSpec("magnetometer", "off", 10.0, 20.0),),
@@ -288,12 +289,6 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
         "a 30 mg jump is far outside the bias model; resets reopen the bias but the fixes "
         "stay rejected for most of the window",
     ),
-    "gyroscope hung 1 s": (
-        (FaultSpec("gyroscope", "stuck", 25.0, 1.0),),
-        "re-aligned after the gap (error 0.14 m, was 1.3 km), but the post-gap transient "
-        "(velocity and position sd of metres, yaw of degrees) leaves the yaw overconfident: "
-        "within 3 sigma on 86 %",
-    ),
 }
 
 
@@ -318,10 +313,12 @@ def test_long_gyro_gap_is_realigned() -> None:
     """GIVEN the gyroscope hung for 1 s (screened out: a 1 s IMU gap, attitude sd ~1 rad),
     THEN the navigation re-aligns the head at the gap's end from the next half sweep (tilt
     and compass heading: one gap_tilt group of three rows, fused), the attitude error right
-    after it is below 3 degrees, and the trajectory does not diverge (it did, by 1.3 km)."""
+    after it is below 3 degrees, and the trajectory does not diverge (it did, by 1.3 km);
+    the unaided prior still fails after the gap, so the first marker pass misses most of
+    the passes after it (26 fixes), and the second, with the aided motion, finds them."""
     from sweepmap import rotations
 
-    run = _run(OPEN["gyroscope hung 1 s"][0])
+    run = _run(HONEST["gyroscope hung 1 s"])
     tel = run.nav.telemetry
     rows = tel.source == "gap_tilt"
     assert rows.sum() == 3 and np.all(tel.fused[rows])
@@ -336,6 +333,7 @@ def test_long_gyro_gap_is_realigned() -> None:
     b = run.nav.best
     truth = np.column_stack([np.interp(b.time, tt.time, tt.position_n[:, i]) for i in (0, 1)])
     assert np.max(np.hypot(*(b.position_n[:, :2] - truth).T)) < 1.0
+    assert run.detection is not None and len(run.detection.fixes) >= 45
 
 
 def test_every_reason_has_a_flag_bit() -> None:

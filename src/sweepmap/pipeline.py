@@ -246,7 +246,9 @@ def markers_and_navigation(
 
     The markers' fit takes the head's attitude, height and the shape of its motion over each
     imprint from an unaided navigation pass (good over the fraction of a second an imprint
-    lasts, though it drifts over the session); the fixes then aid the final navigation.
+    lasts, though it drifts over the session); the fixes then aid the final navigation. When
+    that prior failed (far fewer fixes than the aided navigation's marker crossings), the
+    markers run again with the aided navigation as the motion (:func:`_redetect_if_missed`).
     ``session`` holds the IMU samples as read; ``calibration`` is applied by the navigation.
     Without a detector or markers, the navigation runs unaided (detection and prior None).
     ``marker_config`` and ``nav_config`` are the stages' settings (None: their defaults).
@@ -284,6 +286,55 @@ def markers_and_navigation(
         config=nav_config,
         progress=lambda s, f: say(f"navigation: {s}", (2 + f) / 3),
     )
+    return _redetect_if_missed(
+        session, calibration, templates, marker_config, nav_config, det, prior, nav
+    )
+
+
+#: The marker stage runs again with the aided navigation as its motion when it found fewer
+#: fixes than this fraction of the marker crossings that navigation makes within
+#: :data:`REDETECT_LATERAL_M` (measured: 0.79 without a fault, 0.39 after a 1 s gyro hang).
+REDETECT_BELOW = 0.6
+#: Lateral range of the crossings counted [m] (the thesis' identification range).
+REDETECT_LATERAL_M = 0.09
+
+
+def _redetect_if_missed(
+    session: Session,
+    calibration: Calibration | None,
+    templates: TemplateBank,
+    marker_config: MarkerConfig | None,
+    nav_config: NavigationConfig | None,
+    det: MarkerDetection,
+    prior: NavigationResult,
+    nav: NavigationResult,
+) -> tuple[MarkerDetection, NavigationResult, NavigationResult]:
+    """The fallback of :func:`markers_and_navigation` for a prior that went wrong.
+
+    The marker fits take the head's motion from the unaided prior; where that prior fails (a
+    long IMU gap bridged badly) the fits fail and passes are missed, though the aided
+    navigation, carried by the fixes found elsewhere, crosses those markers. Then the marker
+    stage runs again with the aided navigation as the motion, and the navigation with its
+    fixes; of the two results the one with more marker rows consistent with the inertial
+    motion (:func:`sweepmap.pipeline_clock.consistent_marker_rows`) is kept. Without a
+    fault the rule does not fire, and the first result stands (a second pass there was
+    measured to lose fixes: 55 against 57 on seed 5).
+    """
+    import math
+
+    from sweepmap.markers import crossings, detect_markers
+    from sweepmap.navigation import navigate
+    from sweepmap.pipeline_clock import consistent_marker_rows
+
+    expected = crossings(nav.best, session.markers, REDETECT_LATERAL_M)
+    if len(det.fixes) >= REDETECT_BELOW * expected:
+        return det, prior, nav
+    det2 = detect_markers(session, templates=templates, config=marker_config, motion=nav.best)
+    nav2 = navigate(session, det2.fixes, calibration=calibration, config=nav_config)
+    if consistent_marker_rows(nav2, -math.inf, math.inf) > consistent_marker_rows(
+        nav, -math.inf, math.inf
+    ):
+        return det2, prior, nav2
     return det, prior, nav
 
 

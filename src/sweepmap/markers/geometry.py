@@ -153,3 +153,20 @@ def consistent(
         bad = np.hypot(r[:, 0], r[:, 1]) >= tolerance_m
         keep[k] = bad.sum() <= (~bad).sum()
     return keep
+
+
+def crossings(
+    trajectory: NavTrajectory, markers: Sequence[MarkerSpec], max_lateral_m: float
+) -> int:
+    """How many times the coil centre of ``trajectory`` crosses a marker: its along-axis
+    coordinate changes sign within ``max_lateral_m`` of the marker across the axis (the
+    passes a marker stage could fix on that trajectory)."""
+    p = np.asarray(trajectory.position_n, float)[:, :2]
+    n = 0
+    for mk in markers:
+        u = np.array([np.cos(mk.axis), np.sin(mk.axis)])
+        d = p - np.array([mk.easting, mk.northing])
+        along, across = d @ u, d @ np.array([-u[1], u[0]])
+        k = np.flatnonzero(np.sign(along[1:]) != np.sign(along[:-1]))
+        n += int(np.sum(np.abs(across[k]) <= max_lateral_m))
+    return n
