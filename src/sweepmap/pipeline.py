@@ -293,8 +293,10 @@ def markers_and_navigation(
 
 #: The marker stage runs again with the aided navigation as its motion when it found fewer
 #: fixes than this fraction of the marker crossings that navigation makes within
-#: :data:`REDETECT_LATERAL_M` (measured: 0.79 without a fault, 0.39 after a 1 s gyro hang).
-REDETECT_BELOW = 0.6
+#: :data:`REDETECT_LATERAL_M`. Measured: 0.54-0.87 on the 20 fault-free 60 s pinpoint seeds
+#: of the benchmark (0.54 on seed 9), 0.65-1.1 on area scans, 0.39 after a 1 s gyro hang;
+#: the rule is for a prior that failed, so it stays below every fault-free session seen.
+REDETECT_BELOW = 0.5
 #: Lateral range of the crossings counted [m] (the thesis' identification range).
 REDETECT_LATERAL_M = 0.09
 
@@ -317,8 +319,9 @@ def _redetect_if_missed(
     stage runs again with the aided navigation as the motion, and the navigation with its
     fixes; of the two results the one with more marker rows consistent with the inertial
     motion (:func:`sweepmap.pipeline_clock.consistent_marker_rows`) is kept. Without a
-    fault the rule does not fire, and the first result stands (a second pass there was
-    measured to lose fixes: 55 against 57 on seed 5).
+    fault the rule does not fire (:data:`REDETECT_BELOW`), and the first result stands: a
+    second pass there was measured to lose fixes (55 against 57 on seed 5) or to gain one
+    with a worse along-track error (seed 9: 8.5 mm against 7.3 mm).
     """
     import math
 
