@@ -61,6 +61,7 @@ from sweepmap import rotations
 from sweepmap.calibration.alignment import level
 from sweepmap.navigation.aiding.rows import KIND_TILT, Rows, empty_rows, make_rows
 from sweepmap.navigation.config import GAP_TILT, NavigationConfig
+from sweepmap.navigation.strapdown import quat_to_matrix
 from sweepmap.types import FloatArray
 
 
@@ -230,28 +231,17 @@ def tilt_model(x, r, par, h):  # type: ignore[no-untyped-def]
     vertical); unit Jacobian on that attitude-error component (numba)."""
     c = int(par[4])
     h[6 + c] = 1.0
-    w, qx, qy, qz = par[0], par[1], par[2], par[3]
-    # the measured up direction in body axes: the third row of R_meas
-    m20 = 2 * (qx * qz - w * qy)
-    m21 = 2 * (qy * qz + w * qx)
-    m22 = 1 - 2 * (qx * qx + qy * qy)
+    rm = quat_to_matrix(par[0:4])
     if par[5] == 0.0:
-        y0 = r[0, 0] * m20 + r[0, 1] * m21 + r[0, 2] * m22
-        y1 = r[1, 0] * m20 + r[1, 1] * m21 + r[1, 2] * m22
-        y2 = r[2, 0] * m20 + r[2, 1] * m21 + r[2, 2] * m22
+        # the measured up direction in body axes is the third row of R_meas
+        y0 = r[0, 0] * rm[2, 0] + r[0, 1] * rm[2, 1] + r[0, 2] * rm[2, 2]
+        y1 = r[1, 0] * rm[2, 0] + r[1, 1] * rm[2, 1] + r[1, 2] * rm[2, 2]
+        y2 = r[2, 0] * rm[2, 0] + r[2, 1] * rm[2, 1] + r[2, 2] * rm[2, 2]
         s = math.hypot(y0, y1)
         scale = math.atan2(s, y2) / s if s > 1e-12 else 1.0
         # the axis y x e_z = (y1, -y0, 0) / s
         return y1 * scale if c == 0 else -y0 * scale
     # E = R_meas R_hat^T, its rotation vector
-    rm = np.empty((3, 3))
-    rm[0, 0] = 1 - 2 * (qy * qy + qz * qz)
-    rm[0, 1] = 2 * (qx * qy - w * qz)
-    rm[0, 2] = 2 * (qx * qz + w * qy)
-    rm[1, 0] = 2 * (qx * qy + w * qz)
-    rm[1, 1] = 1 - 2 * (qx * qx + qz * qz)
-    rm[1, 2] = 2 * (qy * qz - w * qx)
-    rm[2, 0], rm[2, 1], rm[2, 2] = m20, m21, m22
     e = rm @ r.T
     cos_a = min(1.0, max(-1.0, 0.5 * (e[0, 0] + e[1, 1] + e[2, 2] - 1.0)))
     angle = math.acos(cos_a)
