@@ -8,8 +8,16 @@ distance travelled, sd ``ground_roughness_sd``, correlation ``ground_correlation
 
     range = -(p_up + a_up - g) / d_up
 
-so the tilt correction is exact (not a cosine approximation), and the Jacobian follows from
-``d(a_up)/d phi = (a_n, -a_e, 0)`` (``R = (I + [phi]x) R_hat``).
+so the tilt correction is exact (not a cosine approximation). The Jacobian has the position
+and the ground offset only, not the attitude (``d(a_up)/d phi = (a_n, -a_e, 0)`` is left out
+on purpose): the two footprints lie 0.24 m apart on a surface rough by about 1 cm, so their
+difference reads the tilt 2 deg wrong, and the same spots return every sweep. Fused, that
+error is the same from pass to pass; the filter averaged it into a confident tilt bias that
+the accelerometers turned into a drift along the head's x axis, the one direction the marker
+lines do not see (pinpoint seed 6: 24.7 mm horizontal RMSE with the attitude term, 9.5 mm
+without; docs/navigation.md, "Ground range"). The attitude's own error enters the range
+through ``a`` by about 1 mm (sensors 0.06-0.18 m from the IMU, tilt sd 0.3 deg), small against
+the 4 mm of roughness in the noise; it is not added.
 
 Noise: the sensor's own noise plus half the roughness (the part the two footprints, 0.24 m
 apart, do not share). Vegetation returns short by centimetres: rejected by the innovation
@@ -79,18 +87,14 @@ def range_model(  # type: ignore[no-untyped-def]
 ):
     """Innovation of a slant range; Jacobian into the zeroed ``h`` (numba)."""
     s0, s1, s2 = par[0] - lever_b[0], par[1] - lever_b[1], par[2] - lever_b[2]
-    a0 = r[0, 0] * s0 + r[0, 1] * s1 + r[0, 2] * s2
-    a1 = r[1, 0] * s0 + r[1, 1] * s1 + r[1, 2] * s2
     a2 = r[2, 0] * s0 + r[2, 1] * s1 + r[2, 2] * s2
-    d0 = r[0, 0] * par[3] + r[0, 1] * par[4] + r[0, 2] * par[5]
-    d1 = r[1, 0] * par[3] + r[1, 1] * par[4] + r[1, 2] * par[5]
     den = r[2, 0] * par[3] + r[2, 1] * par[4] + r[2, 2] * par[5]
     num = x[2] + a2 - x[16]
     pred = -num / den
     h[2] = -1.0 / den
     h[15] = 1.0 / den
-    h[6] = -a1 / den + num / den**2 * d1
-    h[7] = a0 / den - num / den**2 * d0
+    # no attitude columns (h[6:9] stay 0): the footprints' ground difference is a repeatable
+    # tilt error (module docstring)
     return z - pred
 
 
