@@ -86,6 +86,12 @@ class MarkerConfig:
         Prior sd of the complex gain of the (absolute) templates about 1.
     sd_along_floor_m : float, m
         Added in quadrature to the fitted along-track sd (template model error).
+    motion_max_dv_sigmas : float
+        Motion-prior path: largest fitted along-track velocity error ``|dv_along|`` of an
+        accepted fit, in units of its prior ``dv_sd_m_s``. A fit that needs the prior's speed
+        changed by 0.5 m/s fits something else than the marker passing at the prior's
+        motion; measured on 10 pinpoint sessions: right fits |dv| <= 0.18 m/s (3.6 sigma),
+        the three wrong fixes that passed every other test 0.47-0.48 m/s (docs/markers.md).
     """
 
     amplitude_floor_v: float = 0.2
@@ -124,6 +130,7 @@ class MarkerConfig:
     baseline_order: int = 2
     max_iter: int = 30
     motion_max_chi2: float = 3.0
+    motion_max_dv_sigmas: float = 6.0
     motion_min_margin: float = 25.0
     lateral_sign_margin: float = 25.0
     motion_sd_along_floor_m: float = 0.0005

@@ -576,6 +576,11 @@ def _detect_once(
             reason = f"amplitude {amplitude:.3f} V < floor {floor:.3f} V"
         elif chi2 > cfg.motion_max_chi2:
             reason = f"chi2 {chi2:.1f} > {cfg.motion_max_chi2}"
+        elif abs(theta[2]) > cfg.motion_max_dv_sigmas * cfg.dv_sd_m_s:
+            reason = (
+                f"velocity error {theta[2]:+.2f} m/s > "
+                f"{cfg.motion_max_dv_sigmas:g} x {cfg.dv_sd_m_s} m/s"
+            )
         elif not (cfg.gain_range[0] <= abs(gain) <= cfg.gain_range[1]):
             reason = f"gain {abs(gain):.2f} outside {cfg.gain_range}"
         elif abs(np.angle(gain)) > cfg.max_gain_phase:
