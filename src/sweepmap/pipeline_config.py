@@ -96,7 +96,7 @@ class ProcessConfig:
 #: Fields in radians (a ``<name>_deg`` key gives them in degrees).
 _RADIANS = {
     "markers": {"max_gain_phase", "max_tilt"},
-    "navigation": {"yaw_sd", "mag_heading_sd", "realign_tilt_sd"},
+    "navigation": {"yaw_sd", "mag_heading_sd", "realign_tilt_sd", "range_tilt_above_sd"},
 }
 
 

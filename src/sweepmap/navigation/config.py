@@ -6,6 +6,7 @@ IMU on a hand-held search head swept at 0.3-1 m/s (thesis section 5.1.1, 5.2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -94,6 +95,10 @@ class NavigationConfig:
     range_noise_sd : float, m -- per-reading noise of the ground-distance sensors.
     range_spacing_m : float, m -- a sensor is fused again only after the head has moved this far
         horizontally (successive readings see the same, correlated ground).
+    range_tilt_above_sd : float, rad -- the ranges also correct the tilt only while the
+        filter's tilt sd (either horizontal axis) exceeds this: their footprints' ground
+        difference is a repeatable tilt error of ~2 deg, worth fusing only when the inertial
+        tilt is worse, i.e. after an IMU fault (aiding/ranging.py).
     ground_roughness_sd : float, m -- sigma of the local ground height about upward = 0 (a
         filter state, the ground offset under the head).
     ground_correlation_m : float, m -- horizontal travel over which that offset decorrelates.
@@ -165,6 +170,7 @@ class NavigationConfig:
     turn_velocity_sd: float = 0.005
     range_noise_sd: float = 0.002
     range_spacing_m: float = 0.1
+    range_tilt_above_sd: float = math.radians(0.5)
     ground_roughness_sd: float = 0.008
     ground_correlation_m: float = 0.3
     mag_heading_sd: float = 0.02

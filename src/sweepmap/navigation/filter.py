@@ -85,9 +85,10 @@ def _rotation(q: FloatArray, r: FloatArray) -> None:
 
 @njit(cache=True)
 def _model(  # type: ignore[no-untyped-def]
-    kind, x, r, par, z, w_b, lever, w_ie, h
+    kind, x, r, par, z, w_b, lever, w_ie, h, p
 ):
-    """Innovation of a row; its Jacobian into ``h`` (zeroed here)."""
+    """Innovation of a row; its Jacobian into ``h`` (zeroed here). ``p``: the covariance,
+    read by the range model (its tilt columns depend on the current tilt sd)."""
     for i in range(NX):
         h[i] = 0.0
     if kind == KIND_POSITION:
@@ -99,7 +100,7 @@ def _model(  # type: ignore[no-untyped-def]
     if kind == KIND_RATE:
         return rate_model(x, r, par, z, w_ie, h)
     if kind == KIND_RANGE:
-        return range_model(x, r, par, z, lever, h)
+        return range_model(x, r, par, z, lever, h, p)
     if kind == KIND_TILT:
         return tilt_model(x, r, par, h)
     return magnetometer_model(x, r, par, h)
@@ -483,7 +484,7 @@ def run_filter(  # type: ignore[no-untyped-def]
                 if decision == FUSED:
                     worst = 0.0
                     for j in range(ri, g_end):
-                        innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                        innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow, p)
                         innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
                         ratio = innov * innov / (gates[src] ** 2 * s)
                         tel[j, 0] = innov
@@ -500,7 +501,7 @@ def run_filter(  # type: ignore[no-untyped-def]
                 dx_before[:] = dx
                 a, b = _reset_block(kind)
                 for j in range(ri, g_end):
-                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow, p)
                     innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
                     hn = 0.0
                     for i in range(a, b):
@@ -523,7 +524,7 @@ def run_filter(  # type: ignore[no-untyped-def]
                             p[i, i] += 4.0 * var / span**4
             if decision == RESET or decision == FUSED:
                 for j in range(ri, g_end):
-                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow)
+                    innov = _model(m_kind[j], x, r, m_par[j], m_z[j], w_b, lever, w_ie, hrow, p)
                     innov, s = _innovation_variance(p, hrow, dx, innov, m_r[j], ph)
                     _fuse(p, dx, hrow, ph, innov, s, m_r[j])
                 last_fused[src] = t[k]

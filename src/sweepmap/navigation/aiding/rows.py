@@ -21,7 +21,7 @@ KIND_RATE = 3  # gyro output along a body axis (zero angular rate)
 KIND_RANGE = 4  # slant range of a ground-distance sensor
 KIND_MAG = 5  # magnetic heading
 KIND_TILT = 6  # the horizontal attitude error (re-levelling after an IMU gap)
-N_PAR = 8
+N_PAR = 9
 
 
 @dataclass(frozen=True)
