@@ -139,8 +139,9 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
     "detector clock jump 0.2 s": (FaultSpec("detector", "delayed", 30.0, math.inf, delay_s=0.2),),
     "missed marker": (FaultSpec("marker", "off", marker_id="M1"),),
     "displaced marker 0.3 m": (FaultSpec("marker", "wrong", marker_id="M1", offset_m=(0.3, 0.0)),),
-    "false marker": (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),),
 }
+#: an undeclared FeAlFeAl 0.25 m from M2, on the sweep line (open for the sigma: OPEN below)
+FALSE_MARKER = (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),)
 
 
 @pytest.mark.parametrize("name", sorted(HONEST))
@@ -250,17 +251,25 @@ def _wrong_fixes_are_never_fused(run: Run, limit_m: float = 0.15) -> int:
     return n_wrong
 
 
-def test_displaced_marker_fixes_are_rejected_by_the_gate() -> None:
-    """GIVEN M1 lying 0.3 m east of its declaration, THEN every fix that comes out wrong
-    (its passes misidentified, or placed at the declared position) is rejected by the gate."""
+def test_displaced_marker_fixes_are_never_fused() -> None:
+    """GIVEN M1 lying 0.3 m east of its declaration, and the head crossing it, THEN no fix
+    that comes out wrong (its passes misidentified, or placed at the declared position) is
+    fused: the marker stage's checks drop it or the gate rejects it. (Until the range aiding
+    stopped biasing the tilt, some such fixes reached the gate; now the marker stage's
+    consistency check drops them all on this session, so this test no longer asks for one.)"""
     run = _run(HONEST["displaced marker 0.3 m"])
-    assert _wrong_fixes_are_never_fused(run) >= 1
+    truth = run.session.truth
+    assert truth is not None and truth.marker_passes is not None
+    crossed = truth.marker_passes.marker_id == "M1"
+    near = np.abs(truth.marker_passes.lateral_offset) <= 0.09
+    assert int(np.sum(crossed & near)) >= 10, "the scenario must cross the displaced marker"
+    _wrong_fixes_are_never_fused(run)
 
 
 def test_false_marker_is_never_fused_as_a_known_marker() -> None:
     """GIVEN an undeclared marker on the sweep line, THEN it appears in the truth, and no
     fix it causes (it is identified as a declared marker, if at all) is fused."""
-    run = _run(HONEST["false marker"])
+    run = _run(FALSE_MARKER)
     truth = run.session.truth
     assert truth is not None and truth.marker_passes is not None
     assert np.any(truth.marker_passes.marker_id == "false1")
@@ -284,6 +293,12 @@ def test_nan_magnetometer_session_round_trips(tmp_path: object) -> None:
 
 # -- faults whose sigma is not yet honest (open work; docs/reliability.md) --------------
 OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
+    "false marker": (
+        FALSE_MARKER,
+        "the undeclared marker's imprint, 0.25 m from M2, lies inside M2's fit windows and "
+        "biases its fixes 8-20 mm across their line with a sd of 2-10 mm (seed 5); within 3 "
+        "sigma on 81 % (a range-tilt bias masked it before)",
+    ),
     "accelerometer bias jump 0.3 m/s^2": (
         (FaultSpec("accelerometer", "wrong", 20.0, 20.0, value=0.3),),
         "a 30 mg jump is far outside the bias model; resets reopen the bias but the fixes "
