@@ -162,7 +162,9 @@ def benchmark_markers(
     dict
         ``physics`` (and ``learned`` when ``head_diameter_m`` is given): recall,
         identification, false_per_10min, along_rmse_m, crb_along_m, rmse_over_crb,
-        speed_rms_rel, detect_seconds_per_10min; and ``seeds``, ``duration_s``.
+        speed_rms_rel, detect_seconds_per_10min (the timed calls only: the first session is
+        detected once untimed before, so that numba's compilation is not counted); and
+        ``seeds``, ``duration_s``.
     """
     from sweepmap.sim.scenario import load_scenario
     from sweepmap.sim.simulate import simulate
@@ -197,6 +199,10 @@ def benchmark_markers(
         if motion is not None:
             out.setdefault("prior_drift", []).append(prior_drift(session, motion))
         for name, bank in banks.items():
+            if seed == seeds[0]:
+                # untimed warm-up: the first call compiles the numba kernels (tens of seconds
+                # with a cold cache), which is not the detection's cost per session
+                detect_markers(session, templates=bank, config=config, motion=motion)
             t0 = time.perf_counter()
             res = detect_markers(session, templates=bank, config=config, motion=motion)
             secs[name] += time.perf_counter() - t0
