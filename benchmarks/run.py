@@ -364,7 +364,11 @@ def bench_markers(seeds: int, duration_s: float) -> dict:
     templates."""
     from sweepmap.markers.evaluate import benchmark_markers
 
+    # the machine is shared: the peer workload before and after (median quoted)
+    peers = [_child(PEER_CODE)["seconds"]]
     main = benchmark_markers(list(range(1, seeds + 1)), duration_s=duration_s, prior="navigation")
+    peers.append(_child(PEER_CODE)["seconds"])
+    main["peer_median_s"] = statistics.median(peers)
     head = benchmark_markers(
         list(range(1, max(3, seeds // 4) + 1)),
         duration_s=duration_s,
@@ -402,8 +406,14 @@ def _markers_rows(m: dict) -> str:
         f"| Cramer-Rao bound of the transit under the measured noise (RMS), marginal / given the lateral offset | {_mm(a['crb_along_m'])} / {_mm(a.get('crb_along_conditional_m', float('nan')))} | reported |",
         f"| RMSE / CRB (marginal) | {a['rmse_over_crb']:.2f} | <= 1.5 |",
         f"| speed error, RMS | {a['speed_rms_rel'] * 100:.1f} % | <= 3 % |",
-        f"| detection time per 10 min of session (in the benchmark process, machine shared) | {a['detect_seconds_per_10min']:.2f} s | <= 1 s |",
+        f"| detection time per 10 min of session (in the benchmark process, numba on 2 threads, the first session's compilation excluded) | {a['detect_seconds_per_10min']:.2f} s | <= 1 s |",
     ]
+    if "peer_median_s" in m["main"]:
+        peer = m["main"]["peer_median_s"]
+        lines.append(
+            f"| peer workload before and after (20 SVDs 400x400, one core; median) | {peer:.2f} s; "
+            f"detection per 10 min / peer = {a['detect_seconds_per_10min'] / peer:.2f} | reported |"
+        )
     for kind in ("physics", "learned"):
         if kind in h:
             r = h[kind]
