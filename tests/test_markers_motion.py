@@ -148,3 +148,46 @@ def test_fix_correlation_is_reported_and_geometry_limits_the_along_error(
         for d in acc
     ]
     assert np.median(ratio) < 0.8
+
+
+def _near_turn(session: Session, k: int, reach_m: float = 0.2) -> bool:
+    """Whether the head turned within ``reach_m`` (along the marker's axis) of marker pass
+    ``k``, before the imprint had left the pass (truth)."""
+    mp, tr = session.truth.marker_passes, session.truth.trajectory  # type: ignore[union-attr]
+    mk = {m.id: m for m in session.markers}[str(mp.marker_id[k])]
+    u = np.array([np.cos(mk.axis), np.sin(mk.axis)])
+    a = (tr.position_n[:, :2] - np.array([mk.easting, mk.northing])) @ u
+    near = np.abs(tr.time - mp.time[k]) <= 1.0
+    v = np.gradient(a, tr.time)
+    turns = near & (np.sign(v) != np.sign(np.roll(v, 1)))
+    return bool(np.any(np.abs(a[turns]) <= reach_m))
+
+
+def test_a_marker_passed_just_before_a_turn_is_found() -> None:
+    # GIVEN a pinpoint session (seed 8, 40 s) and its in-range passes after which the head
+    # turned within 0.2 m of the marker (the pass holds only part of the imprint)
+    ses = simulate(replace(load_scenario("pinpoint"), seed=8, duration_s=40.0))
+    bank = (
+        LearnedTemplates(heights=(0.1,), laterals=(0.03,), tilts=(0.0,))
+        .fit(ses.references, ses.markers, ses.config.head)
+        .bank_
+    )
+    prior = truth_noisy_prior(ses, 8)
+    # WHEN detected with the pass's matched filter padded past its ends (the default) and not
+    padded = detect_markers(ses, templates=bank, motion=prior)
+    unpadded = detect_markers(
+        ses, templates=bank, motion=prior, config=MarkerConfig(segment_pad_m=0.0)
+    )
+    mp, fx, rows = _matched(ses, padded)
+    _, _, rows0 = _matched(ses, unpadded)
+    edge = [k for k, _ in rows if _near_turn(ses, k)]
+    assert len(edge) >= 5
+    hit, hit0 = dict(rows), dict(rows0)
+    found = sum(hit[k] >= 0 for k in edge)
+    found0 = sum(hit0[k] >= 0 for k in edge)
+    # THEN the padded filter finds more of them, and nearly all (measured: 13 of 13 against 9)
+    assert found > found0
+    assert found >= 0.9 * len(edge)
+    # AND they name the right marker, and no pass found without padding is lost with it
+    assert all(fx.marker_id[hit[k]] == mp.marker_id[k] for k in edge if hit[k] >= 0)
+    assert all(hit[k] >= 0 for k, j in rows0 if j >= 0)

@@ -86,6 +86,13 @@ class MarkerConfig:
         Prior sd of the complex gain of the (absolute) templates about 1.
     sd_along_floor_m : float, m
         Added in quadrature to the fitted along-track sd (template model error).
+    segment_pad_m : float, m
+        Motion-prior path: the spatial matched filter of each pass runs this far past the
+        pass's ends (the end values held), so that a marker passed just before a sweep turn,
+        whose imprint the pass holds only in part, still gives a candidate. Measured on 10
+        pinpoint sessions of 120 s (physics templates, the unaided prior): 0 -> 0.1 m raised
+        the recall of in-range passes from 97.1 to 99.4 % (most misses had been such passes),
+        false fixes unchanged (1.0 per 10 min); 0.15 and 0.2 m gave the same recall.
     motion_max_dv_sigmas : float
         Motion-prior path: largest fitted along-track velocity error ``|dv_along|`` of an
         accepted fit, in units of its prior ``dv_sd_m_s``. A fit that needs the prior's speed
@@ -113,6 +120,7 @@ class MarkerConfig:
     gain_sd: float = 0.05
     # --- the motion-prior path (``detect_markers(..., motion=...)``; markers/motion.py) ---
     resample_step_m: float = 0.005
+    segment_pad_m: float = 0.1
     template_half_m: float = 0.20
     window_half_m: float = 0.18
     min_pass_speed_m_s: float = 0.1

@@ -447,7 +447,11 @@ def _detect_once(
             order = np.argsort(a_seg)
             a_sorted = a_seg[order]
             z_sorted = z[i0:i1][order]
-            ag = np.arange(a_sorted[0], a_sorted[-1], step)
+            # the grid runs segment_pad_m past both ends (np.interp holds the end values):
+            # a marker passed just before a turn leaves only part of its imprint inside the
+            # pass, whose 'valid' correlation would otherwise never centre on it
+            pad = cfg.segment_pad_m
+            ag = np.arange(a_sorted[0] - pad, a_sorted[-1] + pad, step)
             if len(ag) <= len(s_t):
                 continue
             zg = np.interp(ag, a_sorted, z_sorted.real) + 1j * np.interp(
