@@ -140,8 +140,11 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
     "missed marker": (FaultSpec("marker", "off", marker_id="M1"),),
     "displaced marker 0.3 m": (FaultSpec("marker", "wrong", marker_id="M1", offset_m=(0.3, 0.0)),),
 }
-#: an undeclared FeAlFeAl 0.25 m from M2, on the sweep line (open for the sigma: OPEN below)
+#: an undeclared FeAlFeAl 0.25 m from M2, on the sweep line: its imprint still biases M2's
+#: fixes by up to 16 mm (docs/markers.md), outweighed since the near-turn passes give fixes
+#: too (2026-12-15; within 3 sigma on 93-98 % of pinpoint seeds 5-8, 81 % before)
 FALSE_MARKER = (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),)
+HONEST["false marker 0.25 m from M2"] = FALSE_MARKER
 
 
 @pytest.mark.parametrize("name", sorted(HONEST))
@@ -293,16 +296,11 @@ def test_nan_magnetometer_session_round_trips(tmp_path: object) -> None:
 
 # -- faults whose sigma is not yet honest (open work; docs/reliability.md) --------------
 OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
-    "false marker": (
-        FALSE_MARKER,
-        "the undeclared marker's imprint, 0.25 m from M2, lies inside M2's fit windows and "
-        "biases its fixes 8-20 mm across their line with a sd of 2-10 mm (seed 5); within 3 "
-        "sigma on 81 % (a range-tilt bias masked it before)",
-    ),
     "accelerometer bias jump 0.3 m/s^2": (
         (FaultSpec("accelerometer", "wrong", 20.0, 20.0, value=0.3),),
-        "a 30 mg jump is far outside the bias model; resets reopen the bias but the fixes "
-        "stay rejected for most of the window",
+        "a 30 mg jump is far outside the bias model: the unaided prior is wrong inside it, so "
+        "the marker stage finds 1 fix in its 20 s, the turn ZUPTs stay rejected (test ratio "
+        "about 3) and the filter drifts by metres; within 3 sigma on 42 % (seed 5)",
     ),
 }
 

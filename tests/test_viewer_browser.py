@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -58,6 +59,18 @@ def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     simulate_to(load_scenario("pinpoint", seed=1, duration_s=14), root / "session")
     result = process(root / "session", root / "results")
     assert not result.failed, result.stages
+    # one more dig-list row, a cannot-analyse target 0.3 m north of the maps (a fit can put a
+    # target beyond the swept strip): the page must still draw it on the map
+    path = root / "results" / "targets.csv"
+    dig = pd.read_csv(path, dtype={"target_id": str})
+    extra = dig.iloc[[-1]].copy()
+    extra["target_id"], extra["rank"] = "T99", int(dig["rank"].max()) + 1
+    extra["northing"] = float(dig["northing"].max()) + 0.3
+    extra["category"] = "cannot-analyse"
+    for col in extra.columns:
+        if col.startswith(("polarizability", "principal")):
+            extra[col] = np.nan
+    pd.concat([dig, extra]).to_csv(path, index=False)
     return root / "results"
 
 
@@ -138,6 +151,15 @@ def _check_the_page(page: Any, results_dir: Path) -> None:
     assert page.locator("#map polyline.trajectory").count() == 1
     located = targets.dropna(subset=["easting", "northing"])
     assert page.locator("#map circle.target").count() == len(located)
+    # every target lies inside the map's initial view (the maps' extent grown to hold them)
+    outside = page.evaluate(
+        "() => { const v = document.getElementById('map').viewBox.baseVal;"
+        " return [...document.querySelectorAll('#map circle.target')].filter(c => {"
+        " const x = c.cx.baseVal.value, y = c.cy.baseVal.value;"
+        " return x < v.x || x > v.x + v.width || y < v.y || y > v.y + v.height; })"
+        ".map(c => c.dataset.targetId); }"
+    )
+    assert outside == [], outside
     assert page.locator("#target-list tbody tr").count() == len(targets)
     ids = page.locator("#target-list tbody tr").evaluate_all(
         "rows => rows.map(r => r.dataset.targetId)"

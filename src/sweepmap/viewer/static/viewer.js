@@ -84,25 +84,39 @@ function px(pixels) {
   return pixels * scale;
 }
 
+// the view: the maps' extent grown to hold every located target (a fit can put a target
+// beyond the swept strip, and it must not be drawn off the map, under the page's header)
 function extentOf(summary, trajectory, targets) {
-  if (summary.extent) return summary.extent;
   const es = [], ns = [];
-  if (trajectory.easting) { es.push(...trajectory.easting); ns.push(...trajectory.northing); }
   for (const t of targets) {
-    if (t.easting !== null) { es.push(t.easting); ns.push(t.northing); }
+    if (t.easting !== null && t.northing !== null) { es.push(t.easting); ns.push(t.northing); }
   }
-  if (!es.length) return [-1, 1, -1, 1];
   const pad = 0.05;
-  return [Math.min(...es) - pad, Math.max(...es) + pad, Math.min(...ns) - pad, Math.max(...ns) + pad];
+  let box = null;
+  if (summary.extent) {
+    box = summary.extent.slice();
+  } else if (trajectory.easting && trajectory.easting.length) {
+    box = [Math.min(...trajectory.easting) - pad, Math.max(...trajectory.easting) + pad,
+      Math.min(...trajectory.northing) - pad, Math.max(...trajectory.northing) + pad];
+  }
+  if (!box && !es.length) return [-1, 1, -1, 1];
+  if (!box) box = [Math.min(...es) - pad, Math.max(...es) + pad, Math.min(...ns) - pad, Math.max(...ns) + pad];
+  const margin = 0.02;  // a target's mark is ~7 px wide: keep it clear of the edge
+  for (let k = 0; k < es.length; k++) {
+    box[0] = Math.min(box[0], es[k] - margin); box[1] = Math.max(box[1], es[k] + margin);
+    box[2] = Math.min(box[2], ns[k] - margin); box[3] = Math.max(box[3], ns[k] + margin);
+  }
+  return box;
 }
 
 // --- drawing -------------------------------------------------------------------------------
 function drawMap(trajectory, fixes) {
   const map = document.getElementById("map");
   map.replaceChildren();
-  const [, , w, h] = fullView();
+  // the maps' image over their own extent, inside the view
+  const [me0, me1, mn0, mn1] = state.summary.extent || state.extent;
   map.appendChild(svg("image", {
-    id: "layer-image", x: 0, y: 0, width: w, height: h,
+    id: "layer-image", x: toX(me0), y: toY(mn1), width: (me1 - me0) * 1000, height: (mn1 - mn0) * 1000,
     preserveAspectRatio: "none", style: "image-rendering: pixelated",
   }));
   const track = svg("g", { id: "trajectory-layer" });
