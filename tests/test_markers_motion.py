@@ -191,3 +191,24 @@ def test_a_marker_passed_just_before_a_turn_is_found() -> None:
     # AND they name the right marker, and no pass found without padding is lost with it
     assert all(fx.marker_id[hit[k]] == mp.marker_id[k] for k in edge if hit[k] >= 0)
     assert all(hit[k] >= 0 for k, j in rows0 if j >= 0)
+
+
+def test_the_transit_speed_sd_covers_its_error() -> None:
+    # GIVEN two 120 s pinpoint sessions (seeds 8 and 11), physics templates and the
+    # pipeline's unaided navigation as the prior
+    from sweepmap.markers import PhysicsTemplates
+    from sweepmap.markers.evaluate import _navigation_prior
+
+    z = []
+    for seed in (8, 11):
+        ses = simulate(replace(load_scenario("pinpoint"), seed=seed, duration_s=120.0))
+        bank = PhysicsTemplates().fit(ses.config.head, ses.markers).bank_
+        res = detect_markers(ses, templates=bank, motion=_navigation_prior(ses))
+        mp, fx, rows = _matched(ses, res)
+        z += [(abs(fx.speed[j]) - abs(mp.speed[k])) / fx.sd_speed[j] for k, j in rows if j >= 0]
+    # WHEN the speed errors are scaled by their sd
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    # THEN they spread like a unit normal: measured 0.77 with the 3 % floor of the fit's sd,
+    # 1.35 without it (0.97 and 2.04 on 10 sessions, docs/markers.md)
+    assert len(z) >= 100
+    assert 0.6 <= rms <= 1.25, rms

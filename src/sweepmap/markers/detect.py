@@ -93,6 +93,13 @@ class MarkerConfig:
         pinpoint sessions of 120 s (physics templates, the unaided prior): 0 -> 0.1 m raised
         the recall of in-range passes from 97.1 to 99.4 % (most misses had been such passes),
         false fixes unchanged (1.0 per 10 min); 0.15 and 0.2 m gave the same recall.
+    motion_speed_sd_floor_rel : float
+        Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd.
+        Measured on 10 pinpoint sessions of 120 s (719 in-range fixes): speed error 3.8 % RMS,
+        error over the fit's own sd 2.04 RMS, so the fit's sd misses about as much again (the
+        window's constant velocity error is a model, the prior's velocity varies inside it).
+        With 3 % the navigation's marker speed is weighted by its measured error (pinpoint
+        seeds 1-10: horizontal RMSE 17.0 -> 15.6 mm, NEES in band filtered 87 -> 91 %).
     motion_max_dv_sigmas : float
         Motion-prior path: largest fitted along-track velocity error ``|dv_along|`` of an
         accepted fit, in units of its prior ``dv_sd_m_s``. A fit that needs the prior's speed
@@ -139,6 +146,7 @@ class MarkerConfig:
     max_iter: int = 30
     motion_max_chi2: float = 3.0
     motion_max_dv_sigmas: float = 6.0
+    motion_speed_sd_floor_rel: float = 0.03
     motion_min_margin: float = 25.0
     lateral_sign_margin: float = 25.0
     motion_sd_along_floor_m: float = 0.0005

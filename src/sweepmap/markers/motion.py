@@ -724,7 +724,9 @@ def _motion_fixes(
         sd_time=sd[:, 0],
         sd_along=sd_along,
         sd_across=sd_across,
-        sd_speed=sd[:, 1],
+        # the fit's sd holds its noise, not its model's constant velocity error over the
+        # window: a relative floor (MarkerConfig.motion_speed_sd_floor_rel)
+        sd_speed=np.hypot(sd[:, 1], cfg.motion_speed_sd_floor_rel * np.abs(speed)),
         score=np.array([d.score for d in dets]),
         correlation=corr,
         sd_height=sd[:, 3],
