@@ -191,7 +191,7 @@ GYRO_RANGE = (FaultSpec("gyroscope", "saturated", value=1.4),)
 def test_gyroscope_range_clipping_is_screened_and_flagged() -> None:
     """GIVEN a gyroscope whose range (1.4 rad/s) the turns exceed, THEN the clipped runs are
     left out of the integration and their detector samples are flagged (the outcome's
-    figures are in docs/reliability.md: the sigma is honest on 91 % of the epochs only)."""
+    figures are in docs/reliability.md: the sigma is honest on 73 % of the epochs only)."""
     run = _run(GYRO_RANGE)
     clipped = [(a, b) for a, b, r in run.nav.imu_rejected if r == "clipped"]
     assert len(clipped) >= 5
@@ -300,7 +300,7 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
         (FaultSpec("accelerometer", "wrong", 20.0, 20.0, value=0.3),),
         "a 30 mg jump is far outside the bias model: the unaided prior is wrong inside it, so "
         "the marker stage finds 1 fix in its 20 s, the turn ZUPTs stay rejected (test ratio "
-        "about 3) and the filter drifts by metres; within 3 sigma on 64 % (seed 5)",
+        "about 3) and the filter drifts by metres; within 3 sigma on 53 % (seed 5)",
     ),
 }
 
