@@ -8,8 +8,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sweepmap.markers import LearnedTemplates, MarkerConfig, detect_markers
-from sweepmap.markers.evaluate import RANGE_HEIGHT_M, RANGE_LATERAL_M, truth_noisy_prior
+from sweepmap.markers import LearnedTemplates, MarkerConfig, PhysicsTemplates, detect_markers
+from sweepmap.markers.evaluate import (
+    RANGE_HEIGHT_M,
+    RANGE_LATERAL_M,
+    _navigation_prior,
+    truth_noisy_prior,
+)
 from sweepmap.sim.scenario import load_scenario
 from sweepmap.sim.simulate import simulate
 from sweepmap.types import Session
@@ -20,13 +25,18 @@ def pinpoint_40s() -> Session:
     return simulate(replace(load_scenario("pinpoint"), seed=11, duration_s=40.0))
 
 
-@pytest.fixture(scope="module")
-def learned_bank(pinpoint_40s: Session):  # type: ignore[no-untyped-def]
+def _one_node_bank(session: Session):  # type: ignore[no-untyped-def]
+    """Templates learned from the session's reference passes at one node (100 mm, 30 mm, 0)."""
     return (
         LearnedTemplates(heights=(0.1,), laterals=(0.03,), tilts=(0.0,))
-        .fit(pinpoint_40s.references, pinpoint_40s.markers, pinpoint_40s.config.head)
+        .fit(session.references, session.markers, session.config.head)
         .bank_
     )
+
+
+@pytest.fixture(scope="module")
+def learned_bank(pinpoint_40s: Session):  # type: ignore[no-untyped-def]
+    return _one_node_bank(pinpoint_40s)
 
 
 @pytest.fixture(scope="module")
@@ -167,11 +177,7 @@ def test_a_marker_passed_just_before_a_turn_is_found() -> None:
     # GIVEN a pinpoint session (seed 8, 40 s) and its in-range passes after which the head
     # turned within 0.2 m of the marker (the pass holds only part of the imprint)
     ses = simulate(replace(load_scenario("pinpoint"), seed=8, duration_s=40.0))
-    bank = (
-        LearnedTemplates(heights=(0.1,), laterals=(0.03,), tilts=(0.0,))
-        .fit(ses.references, ses.markers, ses.config.head)
-        .bank_
-    )
+    bank = _one_node_bank(ses)
     prior = truth_noisy_prior(ses, 8)
     # WHEN detected with the pass's matched filter padded past its ends (the default) and not
     padded = detect_markers(ses, templates=bank, motion=prior)
@@ -196,9 +202,6 @@ def test_a_marker_passed_just_before_a_turn_is_found() -> None:
 def test_the_transit_speed_sd_covers_its_error() -> None:
     # GIVEN two 120 s pinpoint sessions (seeds 8 and 11), physics templates and the
     # pipeline's unaided navigation as the prior
-    from sweepmap.markers import PhysicsTemplates
-    from sweepmap.markers.evaluate import _navigation_prior
-
     z = []
     for seed in (8, 11):
         ses = simulate(replace(load_scenario("pinpoint"), seed=seed, duration_s=120.0))

@@ -100,8 +100,9 @@ function extentOf(summary, trajectory, targets) {
       Math.min(...trajectory.northing) - pad, Math.max(...trajectory.northing) + pad];
   }
   if (!box && !es.length) return [-1, 1, -1, 1];
-  if (!box) box = [Math.min(...es) - pad, Math.max(...es) + pad, Math.min(...ns) - pad, Math.max(...ns) + pad];
-  const margin = 0.02;  // a target's mark is ~7 px wide: keep it clear of the edge
+  // without maps or a trajectory the targets alone set it, with the same padding
+  const margin = box ? 0.02 : pad;  // a target's mark is ~7 px wide: keep it off the edge
+  if (!box) box = [es[0], es[0], ns[0], ns[0]];
   for (let k = 0; k < es.length; k++) {
     box[0] = Math.min(box[0], es[k] - margin); box[1] = Math.max(box[1], es[k] + margin);
     box[2] = Math.min(box[2], ns[k] - margin); box[3] = Math.max(box[3], ns[k] + margin);
