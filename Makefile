@@ -7,6 +7,13 @@ DEMO   := demo-out
 
 .PHONY: install demo test bench check golden clean
 
+# OpenBLAS picks its kernels by CPU, and their last bits differ (an AVX-512 Xeon's SkylakeX
+# kernels against an AMD EPYC's): one kernel family on every x86-64 machine keeps results,
+# and the golden replays, bit for bit the same across them (docs/golden.md)
+ifeq ($(shell uname -m),x86_64)
+export OPENBLAS_CORETYPE ?= Haswell
+endif
+
 install: $(STAMP)
 
 # The venv holds exactly the tested versions: constraints.txt pins every package.

@@ -23,11 +23,9 @@ def _catalogue() -> tuple[Any, dict[str, tuple[Any, ...]], dict[str, str]]:
 
     faults: dict[str, tuple[Any, ...]] = {"none": ()}
     faults.update(cat.HONEST)
-    faults["gyroscope range 1.4 rad/s"] = cat.GYRO_RANGE
     faults.update({k: v[0] for k, v in cat.OPEN.items()})
     kind = {k: "meets" for k in cat.HONEST} | {k: "open" for k in cat.OPEN}
     kind["none"] = "reference"
-    kind["gyroscope range 1.4 rad/s"] = "partly"
     return cat, faults, kind
 
 
@@ -63,6 +61,8 @@ def faults_figures() -> dict[str, Any]:
             "resets": len(run.nav.resets),
             "imu_rejected_runs": len(run.nav.imu_rejected),
             "imu_rejected_s": float(sum(b - a for a, b, _ in run.nav.imu_rejected)),
+            "imu_repaired_runs": len(run.nav.imu_repaired),
+            "imu_repaired_s": float(sum(b - a for a, b, _ in run.nav.imu_repaired)),
             "imaging": "done" if run.imaging is not None else "failed",
             "samples_flagged": None
             if run.imaging is None
@@ -108,7 +108,7 @@ def faults_section(figures: dict[str, Any]) -> str:
     lines = [
         "## Faults: the pipeline's response (issue 10)",
         "",
-        "| fault | outcome | within 3 sigma | horizontal RMSE | median sd | marker fix rows fused / rejected | IMU runs left out | flagged samples | cannot-analyse areas |",
+        "| fault | outcome | within 3 sigma | horizontal RMSE | median sd | marker fix rows fused / rejected | IMU runs left out; reconstructed | flagged samples | cannot-analyse areas |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in figures["rows"].items():
@@ -122,6 +122,8 @@ def faults_section(figures: dict[str, Any]) -> str:
             if r["imu_rejected_runs"]
             else "0"
         )
+        if r.get("imu_repaired_runs"):
+            imu += f"; {r['imu_repaired_runs']} reconstructed ({r['imu_repaired_s']:.2f} s)"
         lines.append(
             f"| {name} | {r['outcome']} | {r['within_3_sigma'] * 100:.1f} % | "
             f"{r['rmse_m'] * 1e3:.1f} mm | {r['median_sd_m'] * 1e3:.1f} mm | "

@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+# one OpenBLAS kernel family on every x86-64 machine, as `make test` sets it (Makefile,
+# docs/golden.md); effective only when numpy is not loaded yet, as under a plain `pytest`
+import os as _os
+import platform as _platform
+import sys as _sys
+
+if _platform.machine() == "x86_64" and "numpy" not in _sys.modules:
+    _os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
+
 # --- io (sweepmap.io: session reader/writer) ------------------------------------------------
 import csv as _io_csv
 from collections.abc import Callable as _IoCallable

@@ -107,16 +107,23 @@ def test_joseph_update_is_the_kalman_update_within_round_off() -> None:
 
 def test_joseph_update_is_exactly_symmetric_and_psd_the_short_form_is_not() -> None:
     """GIVEN the same ill-conditioned sequences, WHEN fused with ``_fuse``, THEN each P+ is
-    exactly symmetric (bit for bit) and its smallest eigenvalue is >= -(a few n eps ||P||);
+    exactly symmetric (bit for bit) and its smallest eigenvalue is no lower than the exact
+    update's of the same P, less a few n eps ||P||, and >= -(a few n eps ||P0||);
     the former short form, fed the identical inputs, leaves P+ asymmetric in its last bits
     (the case found: almost every update)."""
     rng = np.random.default_rng(11)
     n_updates = n_asym_short = 0
     for _ in range(40):
-        for before, h, r, after, dx0, _, _ in _fuse_sequence(_ill_conditioned(rng), rng, 8, 1e-14):
+        p0 = _ill_conditioned(rng)
+        for before, h, r, after, dx0, _, _ in _fuse_sequence(p0, rng, 8, 1e-14):
             assert np.array_equal(after, after.T)
             lam = float(np.linalg.eigvalsh(after)[0])
-            assert lam >= -_tolerance(before)
+            # P before may already hold the round-off of the earlier, larger steps (a few
+            # n eps ||P0||: -1.8e-15 seen with ||P0|| = 100), which the exact update keeps;
+            # the step itself adds none beyond its own round-off
+            exact = float(np.linalg.eigvalsh(_exact_update(before, h, r).astype(float))[0])
+            assert lam >= min(0.0, exact) - _tolerance(before)
+            assert lam >= -_tolerance(p0)
             ref, dref = before.copy(), dx0.copy()
             ph = np.empty(NX)
             innov, s = kf._innovation_variance(ref, h, dref, 0.5, r, ph)
@@ -195,7 +202,7 @@ def _all_covariances(session: Session, calibration: Any) -> _Covariances:
         k_end = min(k0 + chunk, n - 1)
         kf.run_filter(
             prep.time, prep.gyro_b, prep.acc_b, prep.gravity_n, prep.earth_rate_n, prep.lever_b,
-            prep.qc, prep.corr_len, fw.ckpt_x[c], fw.ckpt_p[c], k0, k_end,
+            prep.qc, prep.qx, prep.corr_len, fw.ckpt_x[c], fw.ckpt_p[c], k0, k_end,
             np.searchsorted(rows.epoch, k0 + 1), rows.epoch, rows.group, rows.source, rows.kind,
             rows.z, rows.r, rows.par, prep.gates, prep.timeouts, True, fw.status,
             np.zeros((1, 3)), np.zeros(len(prep.gates)), np.zeros(MAX_SENSORS + 1),

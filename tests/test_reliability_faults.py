@@ -145,6 +145,11 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
 #: too (2026-12-15; within 3 sigma on 93-98 % of pinpoint seeds 5-8, 81 % before)
 FALSE_MARKER = (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),)
 HONEST["false marker 0.25 m from M2"] = FALSE_MARKER
+#: a gyroscope range the sweeps' yaw rate exceeds at every mid-sweep after 40 s (1.4 rad/s),
+#: or from the start (1.1 rad/s: clipped runs up to 0.5 s)
+GYRO_RANGE = (FaultSpec("gyroscope", "saturated", value=1.4),)
+HONEST["gyroscope range 1.4 rad/s"] = GYRO_RANGE
+HONEST["gyroscope range 1.1 rad/s"] = (FaultSpec("gyroscope", "saturated", value=1.1),)
 
 
 @pytest.mark.parametrize("name", sorted(HONEST))
@@ -185,19 +190,25 @@ def test_screen_leaves_bad_imu_samples_out(name: str, reason: str) -> None:
     assert covered >= 0.6 * fault.duration_s
 
 
-GYRO_RANGE = (FaultSpec("gyroscope", "saturated", value=1.4),)
-
-
-def test_gyroscope_range_clipping_is_screened_and_flagged() -> None:
-    """GIVEN a gyroscope whose range (1.4 rad/s) the turns exceed, THEN the clipped runs are
-    left out of the integration and their detector samples are flagged (the outcome's
-    figures are in docs/reliability.md: the sigma is honest on 73 % of the epochs only)."""
+def test_gyroscope_range_clipping_is_reconstructed() -> None:
+    """GIVEN a gyroscope whose range (1.4 rad/s) the sweeps exceed, THEN every clipped run is
+    found and reconstructed (none is left out, so no navigation gap); the sigma's honesty is
+    the parametrised test above (it was 73 % when the runs were left out and bridged as
+    gaps)."""
     run = _run(GYRO_RANGE)
-    clipped = [(a, b) for a, b, r in run.nav.imu_rejected if r == "clipped"]
-    assert len(clipped) >= 5
+    assert len(run.nav.imu_repaired) >= 5
+    assert {r for _, _, r in run.nav.imu_repaired} == {"clipped"}
+    assert run.nav.imu_rejected == ()
+    raw = run.raw.imu.gyro_i
+    clipped = np.any(np.abs(raw) >= 1.4, axis=1)
+    t = run.raw.imu.time
+    inside = np.zeros(t.size, bool)
+    for a, b, _ in run.nav.imu_repaired:
+        inside |= (t >= a) & (t <= b)
+    assert np.array_equal(inside & clipped, clipped)  # every clipped sample was repaired
     assert run.imaging is not None
     _common_invariants(run)
-    assert "navigation gap" in {a.reason for a in run.imaging.quality.areas}
+    assert "navigation gap" not in {a.reason for a in run.imaging.quality.areas}
 
 
 def test_detector_saturation_is_flagged_and_is_an_area() -> None:

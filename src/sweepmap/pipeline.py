@@ -434,6 +434,14 @@ def _stage_markers_navigation(
         )
         details = result.details.setdefault("navigation", {})
         details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
+    if nav.imu_repaired:
+        span = sum(b - a for a, b, _ in nav.imu_repaired)
+        result.notes.append(
+            f"navigation: {len(nav.imu_repaired)} clipped run(s) of IMU samples reconstructed "
+            f"({span:.2f} s in all) and integrated with their error as process noise"
+        )
+        details = result.details.setdefault("navigation", {})
+        details["imu_repaired"] = [[a, b, r] for a, b, r in nav.imu_repaired]  # type: ignore[index]
     return session, nav
 
 

@@ -500,6 +500,8 @@ class NavigationResult:
     imu_rejected : tuple of (t_start, t_end, reason) -- runs of IMU samples the navigation
         left out (clipped, stuck or garbage; :mod:`sweepmap.navigation.screen`): the
         trajectory has a gap there.
+    imu_repaired : tuple of (t_start, t_end, reason) -- runs of clipped IMU samples the
+        navigation reconstructed and integrated, with their error as process noise.
     """
 
     filtered: NavTrajectory
@@ -510,6 +512,7 @@ class NavigationResult:
     static: NDArray[np.bool_]
     turns: FloatArray
     imu_rejected: tuple[tuple[float, float, str], ...] = ()
+    imu_repaired: tuple[tuple[float, float, str], ...] = ()
 
     @property
     def best(self) -> NavTrajectory:

@@ -313,7 +313,7 @@ def _symmetrise(p):  # type: ignore[no-untyped-def]
 
 @njit(cache=True)
 def _predict(  # type: ignore[no-untyped-def]
-    x, p, t, gyro, acc, k, g_n, w_ie, qc, corr_len, r, fs, wts, phi_p, keep_phi_p
+    x, p, t, gyro, acc, k, g_n, w_ie, qc, qx, corr_len, r, fs, wts, phi_p, keep_phi_p
 ):
     """Propagate the nominal ``x`` and the covariance ``p`` from sample k-1 to k in place.
 
@@ -358,6 +358,18 @@ def _predict(  # type: ignore[no-untyped-def]
         p[9 + i, 9 + i] += qc[6 + i] * h
         p[12 + i, 12 + i] += qc[9 + i] * h
     p[15, 15] += qc[12] * (1.0 - phi15**2)
+    if qx.shape[0] > k and (qx[k, 0] + qx[k, 1] + qx[k, 2] + qx[k, 3] + qx[k, 4] + qx[k, 5]) > 0.0:
+        # a reconstructed clipped sample (navigation.screen): its error, a variance of the
+        # reading (body axes), moves the velocity and the attitude over this step
+        for i in range(3):
+            for j in range(3):
+                qv = 0.0
+                qt = 0.0
+                for m in range(3):
+                    qv += r[i, m] * qx[k, m] * r[j, m]
+                    qt += r[i, m] * qx[k, 3 + m] * r[j, m]
+                p[3 + i, 3 + j] += qv * h * h
+                p[6 + i, 6 + j] += qt * h * h
     if h > qc[13]:
         # an IMU gap (a dropout or samples screened out): the motion inside it is partly
         # unknown. An unknown constant acceleration a ~ N(0, qa) per axis over the gap moves
@@ -387,6 +399,7 @@ def run_filter(  # type: ignore[no-untyped-def]
     w_ie,
     lever,
     qc,
+    qx,
     corr_len,
     x_start,
     p_start,
@@ -449,7 +462,7 @@ def run_filter(  # type: ignore[no-untyped-def]
     for k in range(k_begin + 1, k_end + 1):
         vh_prev = math.hypot(x[3], x[4])
         _predict(
-            x, p, t, gyro, acc, k, g_n, w_ie, qc, corr_len, r, fs, wts,
+            x, p, t, gyro, acc, k, g_n, w_ie, qc, qx, corr_len, r, fs, wts,
             buf_phi[k - 1 - k_begin] if replay else p, replay,
         )  # fmt: skip
         dist += vh_prev * (t[k] - t[k - 1])
@@ -668,6 +681,7 @@ def run_smoother(  # type: ignore[no-untyped-def]
     w_ie,
     lever,
     qc,
+    qx,
     corr_len,
     ckpt_x,
     ckpt_p,
@@ -710,7 +724,7 @@ def run_smoother(  # type: ignore[no-untyped-def]
         k_end = min(k0 + chunk, n - 1)
         row_begin = np.searchsorted(m_epoch, k0 + 1)
         run_filter(
-            t, gyro, acc, g_n, w_ie, lever, qc, corr_len, ckpt_x[c], ckpt_p[c], k0, k_end,
+            t, gyro, acc, g_n, w_ie, lever, qc, qx, corr_len, ckpt_x[c], ckpt_p[c], k0, k_end,
             row_begin, m_epoch, m_group, m_source, m_kind, m_z, m_r, m_par, gates, timeouts,
             True, status, tel, last_fused, dist_last, r_epoch, r_epoch, r_dx, n_r, d_f, d_e,
             d_3, d_e, chunk, d_f, d_p, buf_post, buf_prior, buf_phi,

@@ -54,6 +54,9 @@ from sweepmap.types import (
     SessionConfig,
 )
 
+#: the live filter does not screen its stream (see ``navigation.screen``): no extra noise
+_NO_QX = np.zeros((0, 6))
+
 
 @dataclass(frozen=True)
 class OnlineEstimate:
@@ -412,7 +415,7 @@ class OnlineNavigator:
         n_resets = np.zeros(1, np.int64)
         kf.run_filter(
             self.t[:n], self.gyro_b[:n], self.acc_b[:n], prep.gravity_n, prep.earth_rate_n,
-            prep.lever_b, prep.qc, prep.corr_len, x, p, k_from, k_to, 0, rows.epoch,
+            prep.lever_b, prep.qc, _NO_QX, prep.corr_len, x, p, k_from, k_to, 0, rows.epoch,
             rows.group, rows.source, rows.kind, rows.z, rows.r, rows.par, prep.gates,
             prep.timeouts, False, status, tel, self._last_fused, self._dist_last, r_epoch,
             r_source, r_dx, n_resets, self.nom, self.pdiag, self.coil, self.dx, k_to,
@@ -558,7 +561,7 @@ class OnlineNavigator:
         z1 = np.zeros(1, np.int64)
         kf.run_filter(
             self.t[s:n], self.gyro_b[s:n], self.acc_b[s:n], prep.gravity_n, prep.earth_rate_n,
-            prep.lever_b, prep.qc, prep.corr_len, x, p, k_begin, k_end, 0, e.epoch, e.group,
+            prep.lever_b, prep.qc, _NO_QX, prep.corr_len, x, p, k_begin, k_end, 0, e.epoch, e.group,
             e.source, e.kind, e.z, e.r, e.par, prep.gates, prep.timeouts, False,
             np.zeros(0, np.int64), np.zeros((0, 3)), lf, dl, z1, z1, np.zeros((1, N_ERROR)),
             np.zeros(1, np.int64), nom, pd, coil, dx, k_end, self._ck_x, self._ck_p,

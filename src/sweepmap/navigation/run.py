@@ -7,9 +7,10 @@ Data flow: calibrated IMU (rotated into body axes) -> static detection and initi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -58,6 +59,10 @@ class Prepared:
     static : (N,) bool; turns : (K,) s.
     imu_rejected : tuple of (t_start, t_end, reason) -- IMU samples left out
         (:func:`sweepmap.navigation.screen.screen_imu`); ``time`` lacks them.
+    qx : (N, 6) or (0, 6) -- extra variance of each sample's specific force and rate, body
+        axes ((m/s^2)^2, (rad/s)^2): the error of reconstructed clipped samples; (0, 6) when
+        none was reconstructed.
+    imu_repaired : tuple of (t_start, t_end, reason) -- IMU runs reconstructed.
     """
 
     time: FloatArray
@@ -76,6 +81,8 @@ class Prepared:
     static: np.ndarray
     turns: FloatArray
     imu_rejected: tuple[tuple[float, float, str], ...] = ()
+    qx: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+    imu_repaired: tuple[tuple[float, float, str], ...] = ()
 
 
 def noise_parameters(calibration: Calibration | None, config: NavigationConfig) -> NoiseParameters:
@@ -94,6 +101,17 @@ def noise_parameters(calibration: Calibration | None, config: NavigationConfig) 
     )
 
 
+def _body_variance(
+    var_i: FloatArray, r_bi: FloatArray, calibration: Calibration | None, triad: str
+) -> FloatArray:
+    """(N, 3) variances of sensor-axis readings carried into calibrated body axes: through the
+    calibration's matrix and ``R_bi``, keeping the diagonal (the cross terms of a small
+    misalignment are dropped)."""
+    cal = getattr(calibration, triad, None) if calibration is not None else None
+    m = r_bi @ cal.matrix if cal is not None else r_bi
+    return np.asarray(var_i @ (m**2).T)
+
+
 def prepare(
     session: Session,
     fixes: MarkerFixes | None,
@@ -101,10 +119,11 @@ def prepare(
     config: NavigationConfig,
 ) -> Prepared:
     """Calibrate, rotate into body axes, detect static periods and turns, align, build rows."""
-    imu = apply_calibration(session.imu, calibration) if calibration is not None else session.imu
     cfg_imu = session.config.imu
     r_bi = rotations.as_matrix(cfg_imu.quat_bi)
-    # clipped, frozen or garbage samples are left out: the filter bridges them as a gap
+    # short clipped runs are reconstructed (their error becomes process noise); what cannot be
+    # integrated -- longer clips, frozen or garbage samples -- is left out, and the filter
+    # bridges it as a gap
     screen = screen_imu(session.imu.time, session.imu.acc_i, session.imu.gyro_i)
     keep = screen.valid
     if keep.sum() < 2:
@@ -112,9 +131,23 @@ def prepare(
             f"navigation: {screen.n_invalid} of {keep.size} IMU samples are unusable "
             f"({', '.join(f'{k} {v}' for k, v in screen.counts.items() if v)})"
         )
+    raw = session.imu
+    if screen.repaired:
+        raw = replace(raw, acc_i=screen.acc, gyro_i=screen.gyro)
+    imu = apply_calibration(raw, calibration) if calibration is not None else raw
     time = np.ascontiguousarray(imu.time[keep], dtype=float)
     gyro_b = np.ascontiguousarray(imu.gyro_i[keep] @ r_bi.T)
     acc_b = np.ascontiguousarray(imu.acc_i[keep] @ r_bi.T)
+    qx = np.zeros((0, 6))
+    if screen.repaired:
+        qx = np.ascontiguousarray(
+            np.column_stack(
+                [
+                    _body_variance(screen.acc_var[keep], r_bi, calibration, "accelerometer"),
+                    _body_variance(screen.gyro_var[keep], r_bi, calibration, "gyroscope"),
+                ]
+            )
+        )
     mag_b = None if imu.mag_i is None else np.ascontiguousarray(imu.mag_i[keep] @ r_bi.T)
     lever_b = np.asarray(cfg_imu.lever_arm_b, float)
     site = session.config.site
@@ -283,6 +316,8 @@ def prepare(
         static,
         turns,
         screen.intervals,
+        qx,
+        screen.repaired,
     )
 
 
@@ -385,6 +420,7 @@ def _forward(prep: Prepared, chunk: int) -> _Forward:
         prep.earth_rate_n,
         prep.lever_b,
         prep.qc,
+        prep.qx,
         prep.corr_len,
         prep.x0,
         prep.p0,
@@ -448,7 +484,7 @@ def _smooth(prep: Prepared, fw: _Forward, chunk: int, progress: Progress) -> tup
         c_lo = max(0, c_hi - _CHUNKS_PER_CALL + 1)
         kf.run_smoother(
             c_hi, c_lo, chunk, prep.time, prep.gyro_b, prep.acc_b, prep.gravity_n,
-            prep.earth_rate_n, prep.lever_b, prep.qc, prep.corr_len, fw.ckpt_x, fw.ckpt_p,
+            prep.earth_rate_n, prep.lever_b, prep.qc, prep.qx, prep.corr_len, fw.ckpt_x, fw.ckpt_p,
             rows.epoch, rows.group, rows.source, rows.kind, rows.z, rows.r, rows.par,
             prep.gates, prep.timeouts, fw.status, fw.dx, fw.nom, e, ps, sdiag, scoil,
             buf_post, buf_prior, buf_phi,
@@ -567,4 +603,5 @@ def navigate(
         static=np.asarray(prep.static, bool),
         turns=prep.turns,
         imu_rejected=prep.imu_rejected,
+        imu_repaired=prep.imu_repaired,
     )

@@ -8,6 +8,13 @@ that the filter sees a gap in the IMU stream and bridges it with the gap's own p
 (:class:`~sweepmap.navigation.config.NavigationConfig` ``gap_acc_sd``, ``gap_rate_sd``),
 and the imaging stage flags the detector samples inside it (FLAG_NAVIGATION_GAP).
 
+Clipped samples are not all lost. A clipped component is known where it is not clipped, and
+its motion is smooth: a short clipped run (``CLIP_REPAIR_MAX_S``) is reconstructed by a
+parabola through the unclipped samples on both sides, never below the limit, and the other
+components of the same sample, which are good, are kept. The reconstruction's error is
+carried as extra process noise on that axis (``ImuScreen.acc_var``, ``gyro_var``; see
+:func:`reconstruct_clipped`). Only runs that cannot be reconstructed are left out.
+
 Rules (each documented with its outcome in docs/reliability.md):
 
 * clipped -- a component sits exactly at its stream's extreme value at least
@@ -47,6 +54,18 @@ NEIGHBOUR_CODES = 3
 CLIP_EPISODE_S = 0.1
 #: One episode this long [s] is a clip on its own; shorter ones must recur.
 CLIP_LONG_S = 0.1
+#: Clipped runs up to this long [s] are reconstructed; longer ones are left out (a parabola
+#: through the neighbours no longer bounds the motion over them).
+CLIP_REPAIR_MAX_S = 1.0
+#: Clipped runs closer than this many samples are reconstructed as one (noise near the limit
+#: splits a clip into pieces).
+CLIP_MERGE_SAMPLES = 5
+#: Unclipped samples fitted on each side of a run (at least; as many as the run is long).
+CLIP_FIT_SAMPLES = 6
+#: sd of a reconstructed value: this fraction of its excess over the limit ...
+CLIP_SD_REL_EXCESS = 0.5
+#: ... plus this fraction of the limit itself.
+CLIP_SD_REL_LIMIT = 0.005
 
 
 @dataclass(frozen=True)
@@ -55,17 +74,27 @@ class ImuScreen:
 
     Attributes
     ----------
-    valid : (N,) bool -- samples the filter may integrate.
-    reason : (N,) str -- "" for a valid sample, else "clipped", "stuck" or "garbage"
-        (the first that applies).
-    counts : dict reason -> int
-    intervals : tuple of (t_start, t_end, reason) -- runs of invalid samples, s.
+    valid : (N,) bool -- samples the filter may integrate (reconstructed ones included).
+    reason : (N,) str -- "" for a clean sample, else "clipped", "stuck" or "garbage"
+        (the first that applies; a reconstructed sample keeps "clipped").
+    counts : dict reason -> int -- samples found by each rule.
+    intervals : tuple of (t_start, t_end, reason) -- runs of samples left out, s.
+    acc, gyro : (N, 3) float -- the samples with their clipped components reconstructed
+        (input units; equal to the input elsewhere).
+    acc_var, gyro_var : (N, 3) float -- variance of each reconstructed component, inflated
+        for the run's correlation (:func:`reconstruct_clipped`); 0 elsewhere.
+    repaired : tuple of (t_start, t_end, reason) -- runs of reconstructed samples, s.
     """
 
     valid: NDArray[np.bool_]
     reason: NDArray[np.str_]
     counts: dict[str, int]
     intervals: tuple[tuple[float, float, str], ...]
+    acc: FloatArray
+    gyro: FloatArray
+    acc_var: FloatArray
+    gyro_var: FloatArray
+    repaired: tuple[tuple[float, float, str], ...] = ()
 
     @property
     def n_invalid(self) -> int:
@@ -84,7 +113,8 @@ def _recurs(hits: NDArray[np.bool_], t: FloatArray) -> bool:
 def _clipped(
     values: FloatArray, t: FloatArray, min_count: int = CLIP_MIN_COUNT
 ) -> NDArray[np.bool_]:
-    out = np.zeros(values.shape[0], dtype=bool)
+    """(N, 3) bool: the samples of each component that sit at a clipping limit."""
+    out = np.zeros(values.shape, dtype=bool)
     for j in range(values.shape[1]):
         v = values[:, j]
         finite = v[np.isfinite(v)]
@@ -99,7 +129,7 @@ def _clipped(
             if codes[-1] != 0.0 and at >= min_count and at > below:
                 hits = np.isfinite(v) & (sign * v == codes[-1])
                 if _recurs(hits, t):
-                    out |= hits
+                    out[:, j] |= hits
     return out
 
 
@@ -133,6 +163,78 @@ def _garbage(values: FloatArray, window: int, factor: float) -> NDArray[np.bool_
     return np.asarray(core | (bad & (np.sqrt(d2) > factor * typical)), dtype=bool)
 
 
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    labels, _ = ndimage.label(mask)
+    return [(sl[0].start, sl[0].stop) for sl in ndimage.find_objects(labels)]
+
+
+def reconstruct_clipped(
+    time: FloatArray,
+    values: FloatArray,
+    clipped: NDArray[np.bool_],
+    usable: NDArray[np.bool_],
+    max_run_s: float = CLIP_REPAIR_MAX_S,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Reconstruct the clipped components of a triad from their unclipped neighbours.
+
+    Each run of a clipped component (runs closer than ``CLIP_MERGE_SAMPLES`` samples are one)
+    is replaced by the least-squares parabola in time through the run's unclipped samples and
+    ``max(CLIP_FIT_SAMPLES, run length)`` usable unclipped samples on each side, held at or
+    beyond the limit the run sits at (a clipped reading only says the truth lies beyond it).
+    The sd of a reconstructed value is ``CLIP_SD_REL_EXCESS`` of its excess over the limit
+    plus ``CLIP_SD_REL_LIMIT`` of the limit (measured: docs/reliability.md, row 6). The error
+    of one run is one smooth curve, not white noise, so the filter, which adds a sample's
+    variance for its own step, gets it times the number of clipped samples in the run: their
+    sum over the run then bounds the variance of the run's integral (Cauchy-Schwarz). A run
+    longer than ``max_run_s``, or with fewer than 3 usable neighbours on a side, is not
+    reconstructed. Hand-written: no library reconstructs a clipped inertial stream.
+
+    Parameters
+    ----------
+    time : (N,) float, s
+    values : (N, 3) float -- one triad, any units.
+    clipped : (N, 3) bool -- the components at a clipping limit.
+    usable : (N,) bool -- samples that may serve as neighbours (not stuck or garbage).
+    max_run_s : float, s
+
+    Returns
+    -------
+    values : (N, 3) float -- reconstructed where possible.
+    variance : (N, 3) float -- the filter's variance of each reconstructed component (units^2).
+    failed : (N,) bool -- samples with a clipped component that could not be reconstructed.
+    """
+    t = np.asarray(time, float)
+    out = np.array(values, dtype=float, copy=True)
+    var = np.zeros_like(out)
+    failed = np.zeros(t.size, dtype=bool)
+    merge = np.ones(CLIP_MERGE_SAMPLES, dtype=bool)
+    for j in range(out.shape[1]):
+        hit = clipped[:, j]
+        if not hit.any():
+            continue
+        blocks = ndimage.binary_closing(hit, merge) | hit
+        good = usable & ~hit
+        for a, b in _runs(blocks):
+            inside = np.flatnonzero(hit[a:b]) + a
+            n_fit = CLIP_FIT_SAMPLES
+            before = np.flatnonzero(good[max(0, a - 2 * n_fit) : a]) + max(0, a - 2 * n_fit)
+            after = np.flatnonzero(good[b : b + 2 * n_fit]) + b
+            before, after = before[-n_fit:], after[:n_fit]
+            if t[b - 1] - t[a] > max_run_s or before.size < 3 or after.size < 3:
+                failed[inside] = True
+                continue
+            fit = np.concatenate([before, np.flatnonzero(good[a:b]) + a, after])
+            t0 = t[inside[0]]
+            coef = np.polyfit(t[fit] - t0, out[fit, j], 2)
+            limit = out[inside, j]
+            sign = np.sign(limit)
+            rec = sign * np.maximum(sign * np.polyval(coef, t[inside] - t0), np.abs(limit))
+            sd = CLIP_SD_REL_EXCESS * np.abs(rec - limit) + CLIP_SD_REL_LIMIT * np.abs(limit)
+            out[inside, j] = rec
+            var[inside, j] = inside.size * sd**2
+    return out, var, failed
+
+
 def screen_imu(
     time: FloatArray,
     acc: FloatArray,
@@ -141,8 +243,9 @@ def screen_imu(
     stuck_s: float = 0.05,
     window_s: float = 0.2,
     garbage_factor: float = 30.0,
+    repair_clipped: bool = True,
 ) -> ImuScreen:
-    """Samples of an IMU stream that must not be integrated.
+    """Samples of an IMU stream that must not be integrated, and the clipped ones repaired.
 
     Parameters
     ----------
@@ -155,38 +258,66 @@ def screen_imu(
         Window of the local roughness for the garbage rule.
     garbage_factor : float
         Local roughness over its session median above which the samples are garbage.
+    repair_clipped : bool
+        Reconstruct short clipped runs (:func:`reconstruct_clipped`) instead of leaving them
+        out.
 
     Returns
     -------
     ImuScreen
     """
     t = np.asarray(time, float)
+    acc = np.asarray(acc, float)
+    gyro = np.asarray(gyro, float)
     n = t.size
     reason = np.full(n, "", dtype=object)
+    zeros = np.zeros((n, 3))
     if n < 3:
-        return ImuScreen(np.ones(n, bool), reason.astype(str), {}, ())
+        return ImuScreen(
+            np.ones(n, bool), reason.astype(str), {}, (), acc.copy(), gyro.copy(), zeros, zeros
+        )
     fs = 1.0 / float(np.median(np.diff(t)))
     min_run = max(5, math.ceil(stuck_s * fs))
     window = max(3, round(window_s * fs))
-    tests = (
-        ("clipped", lambda v: _clipped(v, t)),
-        ("stuck", lambda v: _stuck(v, min_run)),
-        ("garbage", lambda v: _garbage(v, window, garbage_factor)),
-    )
-    for name, test in tests:
-        hit = np.zeros(n, dtype=bool)
-        for v in (np.asarray(acc, float), np.asarray(gyro, float)):
-            hit |= test(v)
+    clip_acc, clip_gyro = _clipped(acc, t), _clipped(gyro, t)
+    masks = {
+        "clipped": clip_acc.any(axis=1) | clip_gyro.any(axis=1),
+        "stuck": _stuck(acc, min_run) | _stuck(gyro, min_run),
+        "garbage": _garbage(acc, window, garbage_factor) | _garbage(gyro, window, garbage_factor),
+    }
+    for name, hit in masks.items():
         reason[(reason == "") & hit] = name
     reason = reason.astype(str)
-    valid = reason == ""
-    counts = {name: int((reason == name).sum()) for name, _ in tests}
-    intervals: list[tuple[float, float, str]] = []
-    labels, _ = ndimage.label(~valid)
-    for sl in ndimage.find_objects(labels):
-        a, b = sl[0].start, sl[0].stop
-        intervals.append((float(t[a]), float(t[b - 1]), str(reason[a])))
-    return ImuScreen(np.asarray(valid, dtype=bool), reason, counts, tuple(intervals))
+    counts = {name: int((reason == name).sum()) for name in masks}
+    bad = np.asarray(masks["stuck"] | masks["garbage"], dtype=bool)
+    out_acc, out_gyro, var_acc, var_gyro = acc.copy(), gyro.copy(), zeros, zeros.copy()
+    repaired_mask = np.zeros(n, dtype=bool)
+    left_out = reason != ""
+    if repair_clipped and masks["clipped"].any():
+        out_acc, var_acc, fail_a = reconstruct_clipped(t, acc, clip_acc, ~bad)
+        out_gyro, var_gyro, fail_g = reconstruct_clipped(t, gyro, clip_gyro, ~bad)
+        repaired_mask = masks["clipped"] & ~(fail_a | fail_g | bad)
+        left_out = left_out & ~repaired_mask
+        # a sample left out keeps its values: only the filter's integration skips it
+        for o, v, src in ((out_acc, var_acc, acc), (out_gyro, var_gyro, gyro)):
+            o[left_out] = src[left_out]
+            v[left_out] = 0.0
+    valid = ~left_out
+
+    def intervals(mask: NDArray[np.bool_]) -> tuple[tuple[float, float, str], ...]:
+        return tuple((float(t[a]), float(t[b - 1]), str(reason[a])) for a, b in _runs(mask))
+
+    return ImuScreen(
+        np.asarray(valid, dtype=bool),
+        reason,
+        counts,
+        intervals(left_out),
+        out_acc,
+        out_gyro,
+        var_acc,
+        var_gyro,
+        intervals(repaired_mask),
+    )
 
 
-__all__ = ["CLIP_MIN_COUNT", "ImuScreen", "screen_imu"]
+__all__ = ["CLIP_MIN_COUNT", "CLIP_REPAIR_MAX_S", "ImuScreen", "reconstruct_clipped", "screen_imu"]
