@@ -149,8 +149,9 @@ def faults_section(figures: dict[str, Any]) -> str:
         "epochs after the 5 s static whose smoothed easting and northing errors are both "
         "within 3 of their sds (the tests ask >= 90 % for the faults marked 'meets'); RMSE "
         "and sd of the smoothed horizontal coil-centre position. 'open': the sigma is not "
-        "honest yet (docs/reliability.md says why); 'partly': flagged and screened, the "
-        "error still large. Fix rows: two per fix (along and across the marker).",
+        "honest yet (docs/reliability.md says why). IMU runs: left out (bridged as gaps) and "
+        "reconstructed (clipped runs, `navigation.screen`). Fix rows: two per fix (along and "
+        "across the marker).",
     ]
     return "\n".join(lines)
 

@@ -124,3 +124,36 @@ def test_detection_plots_draw_the_fit_that_was_accepted(session, calibration):
         resid = np.concatenate([data_re - fit_re, data_im - fit_im])
         assert np.sqrt(np.mean(resid**2)) < 4.0 * det.noise_v
         plt.close(fig)
+
+
+def test_a_session_without_a_magnetometer_is_processed_with_a_note_and_honest_sigma(
+    calibration, tmp_path
+):
+    """GIVEN a pinpoint session whose IMU has no magnetometer (nothing references the
+    heading), WHEN processed, THEN every stage runs without a numpy RuntimeWarning (the
+    ground balance's outlier clipping once took every sample and took the median of
+    nothing), run.json says why the positions are uncertain, and the trajectory's sd covers
+    its error (docs/markers.md, 'Limits of the inputs')."""
+    import warnings
+
+    sc = load_scenario("pinpoint", seed=3, duration_s=40.0)
+    s = simulate(replace(sc, imu=replace(sc.imu, magnetometer=False)))
+    assert s.imu.mag_i is None
+    write_session(s, tmp_path / "s")
+    write_calibration(calibration, tmp_path / "cal.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        result = process(tmp_path / "s", tmp_path / "out", calibration=tmp_path / "cal.toml")
+    assert not result.failed
+    assert any("no magnetometer readings" in n for n in result.notes)
+    tr = s.truth.trajectory
+    with (tmp_path / "out" / "trajectory.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["time"]) for r in rows])
+    keep = t > 5.0
+    z = []
+    for axis, k in (("easting", 0), ("northing", 1)):
+        est = np.array([float(r[axis]) for r in rows])[keep]
+        sd = np.array([float(r[f"sd_{axis}"]) for r in rows])[keep]
+        z.append(np.abs(est - np.interp(t[keep], tr.time, tr.position_n[:, k])) / sd)
+    assert np.mean(np.all(np.array(z) <= 3.0, axis=0)) >= 0.9

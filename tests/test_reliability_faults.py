@@ -146,7 +146,7 @@ HONEST: dict[str, tuple[FaultSpec, ...]] = {
 FALSE_MARKER = (FaultSpec("marker", "garbage", code="FeAlFeAl", position_m=(0.25, 0.0, 0.0)),)
 HONEST["false marker 0.25 m from M2"] = FALSE_MARKER
 #: a gyroscope range the sweeps' yaw rate exceeds at every mid-sweep after 40 s (1.4 rad/s),
-#: or from the start (1.1 rad/s: clipped runs up to 0.5 s)
+#: or from 6 s on (1.1 rad/s: clipped runs up to 0.54 s)
 GYRO_RANGE = (FaultSpec("gyroscope", "saturated", value=1.4),)
 HONEST["gyroscope range 1.4 rad/s"] = GYRO_RANGE
 HONEST["gyroscope range 1.1 rad/s"] = (FaultSpec("gyroscope", "saturated", value=1.1),)

@@ -434,6 +434,19 @@ def _stage_markers_navigation(
         )
         details = result.details.setdefault("navigation", {})
         details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
+    import numpy as np
+
+    mag = session.imu.mag_i
+    if (mag is None or not np.isfinite(mag).all(axis=1).any()) and (
+        det is None or len(det.fixes) < 3
+    ):
+        n_fix = 0 if det is None else len(det.fixes)
+        result.notes.append(
+            "navigation: the session has no magnetometer readings, so nothing references the "
+            f"heading but the marker fixes ({n_fix}); the marker stage needs the heading of its "
+            "motion prior and finds few or none without it, so the positions are uncertain "
+            "(docs/markers.md, 'Limits of the inputs')"
+        )
     if nav.imu_repaired:
         span = sum(b - a for a, b, _ in nav.imu_repaired)
         result.notes.append(

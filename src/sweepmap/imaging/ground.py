@@ -88,6 +88,8 @@ def _horizontal_speed(samples: PositionedSamples) -> FloatArray:
 def _robust_sigma(residual: ComplexArray) -> float:
     """Per-component 1-sigma of a complex residual from the median of ``|r|^2``
     (``|r|^2 / sigma^2`` is chi-square with 2 degrees of freedom, median ``2 ln 2``)."""
+    if residual.size == 0:
+        return math.nan
     return float(math.sqrt(np.median(np.abs(residual) ** 2) / (2.0 * _LN2)))
 
 
@@ -321,6 +323,10 @@ class GroundBalance:
                 bad = np.convolve(bad.astype(float), kernel, mode="same") > 0
             new = ~bad
             if np.array_equal(new, inlier):
+                break
+            if new.sum() < 20:
+                # the clipping (with its padding) took nearly every sample: a survey made
+                # mostly of imprints; keep the last set rather than fit on nothing
                 break
             inlier = new
 
