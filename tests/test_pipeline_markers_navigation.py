@@ -126,14 +126,14 @@ def test_detection_plots_draw_the_fit_that_was_accepted(session, calibration):
         plt.close(fig)
 
 
-def test_a_session_without_a_magnetometer_is_processed_with_a_note_and_honest_sigma(
-    calibration, tmp_path
-):
+def test_a_session_without_a_magnetometer_finds_its_heading_from_the_markers(calibration, tmp_path):
     """GIVEN a pinpoint session whose IMU has no magnetometer (nothing references the
-    heading), WHEN processed, THEN every stage runs without a numpy RuntimeWarning (the
+    heading: the unaided prior was 87 deg off and the marker stage found no fix), WHEN
+    processed, THEN the marker stage searches the prior's heading, the navigation starts
+    from it and is good to centimetres, every stage runs without a numpy RuntimeWarning (the
     ground balance's outlier clipping once took every sample and took the median of
-    nothing), run.json says why the positions are uncertain, and the trajectory's sd covers
-    its error (docs/markers.md, 'Limits of the inputs')."""
+    nothing), run.json says how the heading was found, and the trajectory's sd covers its
+    error (docs/markers.md, 'Limits of the inputs')."""
     import warnings
 
     sc = load_scenario("pinpoint", seed=3, duration_s=40.0)
@@ -145,15 +145,46 @@ def test_a_session_without_a_magnetometer_is_processed_with_a_note_and_honest_si
         warnings.simplefilter("error", RuntimeWarning)
         result = process(tmp_path / "s", tmp_path / "out", calibration=tmp_path / "cal.toml")
     assert not result.failed
-    assert any("no magnetometer readings" in n for n in result.notes)
+    assert any("searched the heading" in n for n in result.notes), result.notes
+    with (tmp_path / "out" / "marker_fixes.csv").open() as fh:
+        assert len(list(csv.reader(fh))) - 1 >= 15
     tr = s.truth.trajectory
     with (tmp_path / "out" / "trajectory.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     t = np.array([float(r["time"]) for r in rows])
     keep = t > 5.0
-    z = []
+    z, e2 = [], np.zeros(int(keep.sum()))
     for axis, k in (("easting", 0), ("northing", 1)):
         est = np.array([float(r[axis]) for r in rows])[keep]
         sd = np.array([float(r[f"sd_{axis}"]) for r in rows])[keep]
-        z.append(np.abs(est - np.interp(t[keep], tr.time, tr.position_n[:, k])) / sd)
+        err = est - np.interp(t[keep], tr.time, tr.position_n[:, k])
+        z.append(np.abs(err) / sd)
+        e2 += err**2
+    assert np.sqrt(np.mean(e2)) < 0.05
     assert np.mean(np.all(np.array(z) <= 3.0, axis=0)) >= 0.9
+
+
+def test_turning_a_trajectory_about_its_start_keeps_its_shape() -> None:
+    """The heading search's hypotheses: a turned trajectory keeps every distance from its
+    start, its speeds and its tilt, and its heading grows by the turn."""
+    from sweepmap import rotations
+    from sweepmap.pipeline import _rotated_about_start
+    from sweepmap.sim.truth import truth_navigation
+
+    sc = replace(load_scenario("pinpoint", seed=2, duration_s=10.0), reference_passes=())
+    s = simulate(sc)
+    traj = truth_navigation(s, sc)
+    psi = np.radians(75.0)
+    out = _rotated_about_start(traj, float(psi))
+    d0 = np.linalg.norm(traj.position_n - traj.position_n[0], axis=1)
+    np.testing.assert_allclose(np.linalg.norm(out.position_n - out.position_n[0], axis=1), d0)
+    np.testing.assert_allclose(
+        np.linalg.norm(out.velocity_n, axis=1), np.linalg.norm(traj.velocity_n, axis=1)
+    )
+    np.testing.assert_allclose(out.position_n[:, 2], traj.position_n[:, 2])
+    y0, p0, r0 = rotations.to_euler(traj.quat_nb)
+    y1, p1, r1 = rotations.to_euler(out.quat_nb)
+    np.testing.assert_allclose(p1, p0, atol=1e-12)
+    np.testing.assert_allclose(r1, r0, atol=1e-12)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (y1 - y0 - psi))), 0.0, atol=1e-12)
+    assert np.all(out.quat_nb[:, 0] >= 0.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -253,8 +254,9 @@ def markers_and_navigation(
     Without a detector or markers, the navigation runs unaided (detection and prior None).
     ``marker_config`` and ``nav_config`` are the stages' settings (None: their defaults).
     """
+
     from sweepmap.markers import detect_markers
-    from sweepmap.navigation import navigate
+    from sweepmap.navigation import NavigationConfig, navigate
 
     say = progress or (lambda step, fraction: None)
     if session.detector is None or not session.markers:
@@ -272,13 +274,28 @@ def markers_and_navigation(
         config=nav_config,
         progress=lambda s, f: say(f"prior: {s}", f / 3),
     )
-    det = detect_markers(
-        session,
-        templates=templates,
-        config=marker_config,
-        motion=prior.best,
-        progress=lambda s, f: say(f"markers: {s}", (1 + f) / 3),
-    )
+    if not _heading_referenced(session, nav_config):
+        det, heading = _search_heading(
+            session,
+            templates,
+            marker_config,
+            prior.best,
+            lambda s, f: say(f"markers: {s}", (1 + f) / 3),
+        )
+        if heading is not None:
+            nav_config = dataclasses.replace(
+                nav_config or NavigationConfig(),
+                initial_heading=heading,
+                initial_heading_sd=HEADING_SEARCH_SD,
+            )
+    else:
+        det = detect_markers(
+            session,
+            templates=templates,
+            config=marker_config,
+            motion=prior.best,
+            progress=lambda s, f: say(f"markers: {s}", (1 + f) / 3),
+        )
     nav = navigate(
         session,
         det.fixes,
@@ -289,6 +306,104 @@ def markers_and_navigation(
     return _redetect_if_missed(
         session, calibration, templates, marker_config, nav_config, det, prior, nav
     )
+
+
+#: Heading hypotheses of that search: every this many degrees, then this fine step about
+#: the best one [deg].
+HEADING_SEARCH_COARSE_DEG = 15.0
+HEADING_SEARCH_FINE_DEG = 2.5
+#: 1-sigma of the heading found by the search [rad] (2x its fine step), the aided
+#: navigation's initial heading sd.
+HEADING_SEARCH_SD = math.radians(2.0 * HEADING_SEARCH_FINE_DEG)
+#: Fewest fixes for a searched heading to be taken.
+HEADING_SEARCH_MIN_FIXES = 3
+
+
+def _heading_referenced(session: Session, nav_config: NavigationConfig | None) -> bool:
+    """Whether anything but the marker fixes references the navigation's heading: magnetometer
+    readings, the compass switched on, and a site with a date (the field model). Not the
+    filter's own heading sd: without a compass the turn ZUPTs and the lever arm make the
+    linearised filter believe it learns the heading (sd 0.08 rad within seconds on pinpoint
+    seed 3, with the heading 87 deg off), a known inconsistency of the EKF along an
+    unobservable direction."""
+    import numpy as np
+
+    mag = session.imu.mag_i
+    site = session.config.site
+    return (
+        mag is not None
+        and bool(np.isfinite(mag).all(axis=1).any())
+        and (nav_config is None or nav_config.use_magnetometer)
+        and site is not None
+        and site.date is not None
+    )
+
+
+def _rotated_about_start(traj: NavTrajectory, psi: float) -> NavTrajectory:
+    """``traj`` turned by ``psi`` [rad] about the vertical through its first position: the
+    same motion under another initial heading (the gyros give the heading's changes only)."""
+    import numpy as np
+
+    from sweepmap import rotations
+
+    c, s = math.cos(psi), math.sin(psi)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    p0 = traj.position_n[0]
+    qz = np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
+    q = rotations.quat_multiply(qz[None, :], traj.quat_nb)
+    q = q * np.where(q[:, :1] < 0.0, -1.0, 1.0)
+    return dataclasses.replace(
+        traj,
+        position_n=p0 + (traj.position_n - p0) @ rz.T,
+        velocity_n=traj.velocity_n @ rz.T,
+        quat_nb=q,
+    )
+
+
+def _search_heading(
+    session: Session,
+    templates: TemplateBank,
+    marker_config: MarkerConfig | None,
+    prior: NavTrajectory,
+    progress: Progress,
+) -> tuple[MarkerDetection, float | None]:
+    """The marker detection and initial heading [rad] when nothing references the heading.
+
+    Without a compass the unaided prior's heading is arbitrary, and the marker stage, which
+    looks for each marker along the pass's axis in the prior's frame, finds few or no fixes
+    (pinpoint seed 3, 40 s: 0 against 32 with a magnetometer). The gyros still give the
+    heading's changes, so the prior is turned about its start by each hypothesis (every
+    :data:`HEADING_SEARCH_COARSE_DEG`, then every :data:`HEADING_SEARCH_FINE_DEG` within one
+    coarse step of the best) and the hypothesis with the most fixes wins (its heading at the
+    start is returned); fewer than :data:`HEADING_SEARCH_MIN_FIXES` fixes everywhere: the
+    unturned prior's detection and None. Measured on that session: 28 fixes at 75 deg, the
+    true turn 86.6 deg, and 15 at the mirror (-90 deg: the other marker's code fits worse).
+    """
+    from sweepmap import rotations
+    from sweepmap.markers import detect_markers
+
+    def detect(psi_deg: float) -> MarkerDetection:
+        motion = _rotated_about_start(prior, math.radians(psi_deg))
+        return detect_markers(session, templates=templates, config=marker_config, motion=motion)
+
+    coarse = [k * HEADING_SEARCH_COARSE_DEG for k in range(round(360 / HEADING_SEARCH_COARSE_DEG))]
+    fine_n = round(HEADING_SEARCH_COARSE_DEG / HEADING_SEARCH_FINE_DEG)
+    results: dict[float, MarkerDetection] = {}
+    total = len(coarse) + 2 * fine_n
+    for i, psi in enumerate(coarse):
+        results[psi] = detect(psi)
+        progress(f"heading search {psi:.0f} deg", (i + 1) / total)
+    best = max(coarse, key=lambda a: len(results[a].fixes))
+    for i, k in enumerate([k for k in range(-fine_n, fine_n + 1) if k]):
+        psi = best + k * HEADING_SEARCH_FINE_DEG
+        results[psi] = detect(psi)
+        progress(f"heading search {psi:.1f} deg", (len(coarse) + i + 1) / total)
+    best = max(results, key=lambda a: (len(results[a].fixes), -abs(a - best)))
+    if len(results[best].fixes) < HEADING_SEARCH_MIN_FIXES:
+        return results[0.0], None
+    turned = _rotated_about_start(prior, math.radians(best))
+    heading = float(rotations.to_euler(turned.quat_nb[:1])[0][0])
+    return results[best], heading
 
 
 #: The marker stage runs again with the aided navigation as its motion when it found fewer
@@ -434,19 +549,26 @@ def _stage_markers_navigation(
         )
         details = result.details.setdefault("navigation", {})
         details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
-    import numpy as np
 
-    mag = session.imu.mag_i
-    if (mag is None or not np.isfinite(mag).all(axis=1).any()) and (
-        det is None or len(det.fixes) < 3
-    ):
-        n_fix = 0 if det is None else len(det.fixes)
-        result.notes.append(
-            "navigation: the session has no magnetometer readings, so nothing references the "
-            f"heading but the marker fixes ({n_fix}); the marker stage needs the heading of its "
-            "motion prior and finds few or none without it, so the positions are uncertain "
-            "(docs/markers.md, 'Limits of the inputs')"
-        )
+    from sweepmap import rotations
+
+    if det is not None and not _heading_referenced(session, config.navigation):
+        n_fix = len(det.fixes)
+        if n_fix >= HEADING_SEARCH_MIN_FIXES:
+            yaw0 = float(rotations.to_euler(nav.best.quat_nb[:1])[0][0])
+            result.notes.append(
+                "navigation: nothing but the markers references the heading (no magnetometer "
+                "readings, or no site date for the field model): the marker stage searched "
+                f"the heading of its motion prior, and the navigation started from the best "
+                f"({n_fix} fixes; initial heading {math.degrees(yaw0):.1f} deg from east)"
+            )
+        else:
+            result.notes.append(
+                "navigation: nothing but the markers references the heading (no magnetometer "
+                "readings, or no site date for the field model), and the search of the "
+                f"prior's heading found {n_fix} fixes: the positions are uncertain "
+                "(docs/markers.md, 'Limits of the inputs')"
+            )
     if nav.imu_repaired:
         span = sum(b - a for a, b, _ in nav.imu_repaired)
         result.notes.append(

@@ -96,7 +96,14 @@ class ProcessConfig:
 #: Fields in radians (a ``<name>_deg`` key gives them in degrees).
 _RADIANS = {
     "markers": {"max_gain_phase", "max_tilt"},
-    "navigation": {"yaw_sd", "mag_heading_sd", "realign_tilt_sd", "range_tilt_above_sd"},
+    "navigation": {
+        "yaw_sd",
+        "initial_heading",
+        "initial_heading_sd",
+        "mag_heading_sd",
+        "realign_tilt_sd",
+        "range_tilt_above_sd",
+    },
 }
 
 

@@ -59,6 +59,11 @@ class NavigationConfig:
     acc_bias_sd, gyro_bias_sd : float, m/s^2, rad/s -- 1-sigma residual bias after calibration
         (the turn-on repeatability: ADIS16405 ~5 mg, 0.3 deg/s); doubled without calibration.
     yaw_sd : float, rad -- initial heading sigma when the compass is used (else pi).
+    initial_heading : float or None, rad -- heading of the body x axis at the start (from
+        east, anticlockwise), used when the compass gives none (no magnetometer); None: pi
+        of uncertainty. The pipeline sets it from the marker fixes when nothing else
+        references the heading (``sweepmap.pipeline``, docs/markers.md).
+    initial_heading_sd : float, rad -- 1-sigma of ``initial_heading``.
 
     Mechanisation
     -------------
@@ -140,6 +145,8 @@ class NavigationConfig:
     acc_bias_sd: float = 0.06
     gyro_bias_sd: float = 0.01
     yaw_sd: float = 0.035
+    initial_heading: float | None = None
+    initial_heading_sd: float = math.radians(5.0)
     earth_rate: bool = True
     use_markers: bool = True
     use_marker_speed: bool = True

@@ -233,6 +233,8 @@ def prepare(
             )
             if found is not None:
                 yaw0, yaw_var = found[0], found[1] ** 2 + config.yaw_sd**2
+        if yaw_var >= math.pi**2 and config.initial_heading is not None:
+            yaw0, yaw_var = float(config.initial_heading), config.initial_heading_sd**2
         quat0 = rotations.from_euler(yaw0, float(pitch), float(roll))
     r0 = rotations.as_matrix(quat0)
 
