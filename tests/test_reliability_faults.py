@@ -150,6 +150,12 @@ HONEST["false marker 0.25 m from M2"] = FALSE_MARKER
 GYRO_RANGE = (FaultSpec("gyroscope", "saturated", value=1.4),)
 HONEST["gyroscope range 1.4 rad/s"] = GYRO_RANGE
 HONEST["gyroscope range 1.1 rad/s"] = (FaultSpec("gyroscope", "saturated", value=1.1),)
+#: a field 30 uT off for the whole session (a magnetised part on the head): the static start's
+#: field fails the compass's magnitude test, so the heading comes from the marker stage's
+#: heading search (was: a confident wrong heading, 305 mm, within 3 sigma on 15 %)
+HONEST["magnetometer +30 uT throughout"] = (
+    FaultSpec("magnetometer", "wrong", 0.0, math.inf, value=30.0),
+)
 
 
 @pytest.mark.parametrize("name", sorted(HONEST))

@@ -274,7 +274,11 @@ def markers_and_navigation(
         config=nav_config,
         progress=lambda s, f: say(f"prior: {s}", f / 3),
     )
-    if not _heading_referenced(session, nav_config):
+    # the filter's own heading sd cannot say this: without a compass the turn ZUPTs and the
+    # lever arm make the linearised filter believe it learns the heading (sd 0.08 rad within
+    # seconds on pinpoint seed 3, 87 deg off), a known EKF inconsistency along an
+    # unobservable direction
+    if not prior.heading_referenced:
         det, heading = _search_heading(
             session,
             templates,
@@ -317,26 +321,6 @@ HEADING_SEARCH_FINE_DEG = 2.5
 HEADING_SEARCH_SD = math.radians(2.0 * HEADING_SEARCH_FINE_DEG)
 #: Fewest fixes for a searched heading to be taken.
 HEADING_SEARCH_MIN_FIXES = 3
-
-
-def _heading_referenced(session: Session, nav_config: NavigationConfig | None) -> bool:
-    """Whether anything but the marker fixes references the navigation's heading: magnetometer
-    readings, the compass switched on, and a site with a date (the field model). Not the
-    filter's own heading sd: without a compass the turn ZUPTs and the lever arm make the
-    linearised filter believe it learns the heading (sd 0.08 rad within seconds on pinpoint
-    seed 3, with the heading 87 deg off), a known inconsistency of the EKF along an
-    unobservable direction."""
-    import numpy as np
-
-    mag = session.imu.mag_i
-    site = session.config.site
-    return (
-        mag is not None
-        and bool(np.isfinite(mag).all(axis=1).any())
-        and (nav_config is None or nav_config.use_magnetometer)
-        and site is not None
-        and site.date is not None
-    )
 
 
 def _rotated_about_start(traj: NavTrajectory, psi: float) -> NavTrajectory:
@@ -552,20 +536,22 @@ def _stage_markers_navigation(
 
     from sweepmap import rotations
 
-    if det is not None and not _heading_referenced(session, config.navigation):
+    if det is not None and not nav.heading_referenced:
         n_fix = len(det.fixes)
         if n_fix >= HEADING_SEARCH_MIN_FIXES:
             yaw0 = float(rotations.to_euler(nav.best.quat_nb[:1])[0][0])
             result.notes.append(
                 "navigation: nothing but the markers references the heading (no magnetometer "
-                "readings, or no site date for the field model): the marker stage searched "
+                "readings, no site date for the field model, or a field at the start that is "
+                "not the site's): the marker stage searched "
                 f"the heading of its motion prior, and the navigation started from the best "
                 f"({n_fix} fixes; initial heading {math.degrees(yaw0):.1f} deg from east)"
             )
         else:
             result.notes.append(
                 "navigation: nothing but the markers references the heading (no magnetometer "
-                "readings, or no site date for the field model), and the search of the "
+                "readings, no site date for the field model, or a field at the start that is "
+                "not the site's), and the search of the "
                 f"prior's heading found {n_fix} fixes: the positions are uncertain "
                 "(docs/markers.md, 'Limits of the inputs')"
             )

@@ -103,6 +103,7 @@ _RADIANS = {
         "mag_heading_sd",
         "realign_tilt_sd",
         "range_tilt_above_sd",
+        "align_dip_tolerance",
     },
 }
 

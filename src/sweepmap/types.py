@@ -502,6 +502,8 @@ class NavigationResult:
         trajectory has a gap there.
     imu_repaired : tuple of (t_start, t_end, reason) -- runs of clipped IMU samples the
         navigation reconstructed and integrated, with their error as process noise.
+    heading_referenced : bool -- the compass gave the initial heading (at the start or
+        deferred); False: it came from ``NavigationConfig.initial_heading`` or is unknown.
     """
 
     filtered: NavTrajectory
@@ -513,6 +515,7 @@ class NavigationResult:
     turns: FloatArray
     imu_rejected: tuple[tuple[float, float, str], ...] = ()
     imu_repaired: tuple[tuple[float, float, str], ...] = ()
+    heading_referenced: bool = True
 
     @property
     def best(self) -> NavTrajectory:

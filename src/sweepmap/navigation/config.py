@@ -112,6 +112,11 @@ class NavigationConfig:
     mag_field_tolerance : float -- reject when |B| deviates from the reference by more than
         this fraction (steel nearby).
     mag_dip_tolerance : float, rad -- reject when the dip deviates by more than this.
+    align_field_tolerance : float -- the static start's mean field gives the initial heading
+        only when its magnitude is within this fraction of the site's ...
+    align_dip_tolerance : float, rad -- ... and its dip within this: looser than the rows'
+        tests, since an uncalibrated magnetometer is a few % off yet its heading is still
+        usable, while a magnetised part (tens of uT) is not.
     smoother_chunk : int -- epochs per chunk of the fixed-interval smoother (memory ~
         chunk x 3 x 16 x 16 float64).
     gap_acc_sd : float, m/s^2 -- across an IMU gap (a step longer than 1.5 sample periods:
@@ -184,6 +189,8 @@ class NavigationConfig:
     mag_interval_s: float = 0.5
     mag_field_tolerance: float = 0.02
     mag_dip_tolerance: float = 0.02
+    align_field_tolerance: float = 0.1
+    align_dip_tolerance: float = math.radians(5.0)
     smoother_chunk: int = 512
     gap_acc_sd: float = 3.0
     gap_rate_sd: float = 1.0

@@ -63,6 +63,8 @@ class Prepared:
         axes ((m/s^2)^2, (rad/s)^2): the error of reconstructed clipped samples; (0, 6) when
         none was reconstructed.
     imu_repaired : tuple of (t_start, t_end, reason) -- IMU runs reconstructed.
+    heading_referenced : bool -- the initial heading came from the compass (at the start or
+        deferred); False: from ``initial_heading`` or unknown (pi).
     """
 
     time: FloatArray
@@ -83,6 +85,7 @@ class Prepared:
     imu_rejected: tuple[tuple[float, float, str], ...] = ()
     qx: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
     imu_repaired: tuple[tuple[float, float, str], ...] = ()
+    heading_referenced: bool = True
 
 
 def noise_parameters(calibration: Calibration | None, config: NavigationConfig) -> NoiseParameters:
@@ -99,6 +102,23 @@ def noise_parameters(calibration: Calibration | None, config: NavigationConfig) 
         gyro_noise_density=np.full(3, config.gyro_noise_density),
         gyro_bias_instability=np.full(3, config.gyro_bias_instability),
     )
+
+
+def _field_is_the_sites(
+    mag_b: FloatArray, acc_b: FloatArray, field_n: FloatArray, config: NavigationConfig
+) -> bool:
+    """Whether a static mean field ``mag_b`` (body axes, with the specific force ``acc_b``
+    pointing up) has the site's magnitude and dip, within ``align_field_tolerance`` and
+    ``align_dip_tolerance`` (looser than the compass rows' tests: an uncalibrated
+    magnetometer is a few % off, and its heading still beat none on pinpoint seeds 1-4)."""
+    ref = float(np.linalg.norm(field_n))
+    mag = float(np.linalg.norm(mag_b))
+    if not (ref > 0.0 and abs(mag - ref) < config.align_field_tolerance * ref):
+        return False
+    up = acc_b / float(np.linalg.norm(acc_b))
+    dip = math.asin(max(-1.0, min(1.0, -float(mag_b @ up) / mag)))
+    dip_site = math.atan2(-float(field_n[2]), float(np.hypot(field_n[0], field_n[1])))
+    return abs(dip - dip_site) < config.align_dip_tolerance
 
 
 def _body_variance(
@@ -200,6 +220,15 @@ def prepare(
     mag_mean = None
     if mag_b is not None and config.use_magnetometer and np.isfinite(mag_b[sl]).all(axis=1).any():
         mag_mean = np.nanmean(mag_b[sl], axis=0)  # a magnetometer may drop out (NaN)
+    if (
+        mag_mean is not None
+        and field_n is not None
+        and not _field_is_the_sites(mag_mean, acc_mean, field_n, config)
+    ):
+        # a magnetised part or a disturbed magnetometer (tens of uT): the compass would give
+        # a wrong heading with a confident sd (pinpoint seed 5 with +30 uT throughout: 305 mm,
+        # within 3 sigma on 15 %)
+        mag_mean = None
     if mag_mean is not None and field_n is not None and site is not None:
         al = initial_alignment(
             acc_mean,
@@ -210,6 +239,7 @@ def prepare(
         )
         quat0 = al.quat_nb
         yaw_var = al.covariance[0, 0] + config.yaw_sd**2
+        heading_referenced = True
     else:
         pitch, roll = level(acc_mean)
         yaw0, yaw_var = 0.0, math.pi**2
@@ -233,6 +263,7 @@ def prepare(
             )
             if found is not None:
                 yaw0, yaw_var = found[0], found[1] ** 2 + config.yaw_sd**2
+        heading_referenced = yaw_var < math.pi**2
         if yaw_var >= math.pi**2 and config.initial_heading is not None:
             yaw0, yaw_var = float(config.initial_heading), config.initial_heading_sd**2
         quat0 = rotations.from_euler(yaw0, float(pitch), float(roll))
@@ -320,6 +351,7 @@ def prepare(
         screen.intervals,
         qx,
         screen.repaired,
+        heading_referenced,
     )
 
 
@@ -606,4 +638,5 @@ def navigate(
         turns=prep.turns,
         imu_rejected=prep.imu_rejected,
         imu_repaired=prep.imu_repaired,
+        heading_referenced=prep.heading_referenced,
     )
