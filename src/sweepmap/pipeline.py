@@ -524,46 +524,59 @@ def _stage_markers_navigation(
         f"done: {kind}, {aided}, {len(nav.filtered.time)} epochs; fused/considered per "
         f"source: {fused}; {len(nav.resets)} resets"
     )
-    if nav.imu_rejected:
-        reasons = sorted({r for _, _, r in nav.imu_rejected})
-        span = sum(b - a for a, b, _ in nav.imu_rejected)
-        result.notes.append(
-            f"navigation: {len(nav.imu_rejected)} run(s) of IMU samples left out "
-            f"({', '.join(reasons)}; {span:.2f} s in all): the filter bridged them as gaps"
-        )
-        details = result.details.setdefault("navigation", {})
-        details["imu_rejected"] = [[a, b, r] for a, b, r in nav.imu_rejected]  # type: ignore[index]
-
-    from sweepmap import rotations
-
+    _note_imu_runs(
+        result, nav.imu_rejected, "imu_rejected", "left out", "the filter bridged them as gaps"
+    )
+    _note_imu_runs(
+        result,
+        nav.imu_repaired,
+        "imu_repaired",
+        "reconstructed",
+        "integrated with their error as process noise",
+    )
     if det is not None and not nav.heading_referenced:
+        from sweepmap import rotations
+
+        why = (
+            "navigation: nothing but the markers references the heading (no magnetometer "
+            "readings, no site date for the field model, or a field at the start that is not "
+            "the site's)"
+        )
         n_fix = len(det.fixes)
         if n_fix >= HEADING_SEARCH_MIN_FIXES:
             yaw0 = float(rotations.to_euler(nav.best.quat_nb[:1])[0][0])
             result.notes.append(
-                "navigation: nothing but the markers references the heading (no magnetometer "
-                "readings, no site date for the field model, or a field at the start that is "
-                "not the site's): the marker stage searched "
-                f"the heading of its motion prior, and the navigation started from the best "
-                f"({n_fix} fixes; initial heading {math.degrees(yaw0):.1f} deg from east)"
+                f"{why}: the marker stage searched the heading of its motion prior, and the "
+                f"navigation started from the best ({n_fix} fixes; initial heading "
+                f"{math.degrees(yaw0):.1f} deg from east)"
             )
         else:
             result.notes.append(
-                "navigation: nothing but the markers references the heading (no magnetometer "
-                "readings, no site date for the field model, or a field at the start that is "
-                "not the site's), and the search of the "
-                f"prior's heading found {n_fix} fixes: the positions are uncertain "
-                "(docs/markers.md, 'Limits of the inputs')"
+                f"{why}, and the search of the prior's heading found {n_fix} fixes: the "
+                "positions are uncertain (docs/markers.md, 'Limits of the inputs')"
             )
-    if nav.imu_repaired:
-        span = sum(b - a for a, b, _ in nav.imu_repaired)
-        result.notes.append(
-            f"navigation: {len(nav.imu_repaired)} clipped run(s) of IMU samples reconstructed "
-            f"({span:.2f} s in all) and integrated with their error as process noise"
-        )
-        details = result.details.setdefault("navigation", {})
-        details["imu_repaired"] = [[a, b, r] for a, b, r in nav.imu_repaired]  # type: ignore[index]
     return session, nav
+
+
+def _note_imu_runs(
+    result: RunResult,
+    runs: tuple[tuple[float, float, str], ...],
+    key: str,
+    done: str,
+    then: str,
+) -> None:
+    """A run.json note and ``details.navigation[key]`` for runs of IMU samples the navigation
+    treated specially (``NavigationResult.imu_rejected``, ``imu_repaired``)."""
+    if not runs:
+        return
+    reasons = ", ".join(sorted({r for _, _, r in runs}))
+    span = sum(b - a for a, b, _ in runs)
+    result.notes.append(
+        f"navigation: {len(runs)} run(s) of IMU samples {done} ({reasons}; {span:.2f} s in "
+        f"all): {then}"
+    )
+    details = result.details.setdefault("navigation", {})
+    details[key] = [[a, b, r] for a, b, r in runs]  # type: ignore[index]
 
 
 def _unaided(
