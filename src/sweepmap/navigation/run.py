@@ -7,10 +7,9 @@ Data flow: calibrated IMU (rotated into body axes) -> static detection and initi
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -83,7 +82,7 @@ class Prepared:
     static: np.ndarray
     turns: FloatArray
     imu_rejected: tuple[tuple[float, float, str], ...] = ()
-    qx: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 6)))
+    qx: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
     imu_repaired: tuple[tuple[float, float, str], ...] = ()
     heading_referenced: bool = True
 
