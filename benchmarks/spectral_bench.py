@@ -1,6 +1,6 @@
 """Issue 7, acceptance 4: do a multi-tone survey's spectral features help the classifier?
 
-The clutter field of the issue-6 benchmark (``targets_bench.clutter_items``: the simulator's
+Clutter fields like the issue-6 benchmark's (``targets_bench.clutter_items``: the simulator's
 clutter mix, every ``threat_every``-th item a low-metal mine, depths 1-10 cm, random tilts),
 each item alone under a 25 s ``pinpoint`` session with the preset's soil and markers, now
 with a multi-tone detector: the main carrier ``[head] frequency_hz`` (8170 Hz) plus
@@ -79,7 +79,28 @@ def _one_item(args: tuple[int, Any, int]) -> dict[str, Any]:
             row[f"{name}_p"] = float(t.p_threat[j])
             row[f"{name}_category"] = str(t.category[j])
             row[f"{name}_snr"] = float(t.snr[j])
+            if spectral and a.spectra is not None and spec.kind == "sphere":
+                row["spectral_z"] = _sphere_spectral_z(a, j, spec)
     return row
+
+
+def _sphere_spectral_z(a: Any, j: int, spec: Any) -> list[float]:
+    """Error over sd of a ball's spectral features against its true spectrum (a ball is
+    isotropic: the fixed-position fit's moment is its polarisability at every carrier)."""
+    from sweepmap.physics import objects
+    from sweepmap.targets.classify import MeasurementNoise, spectral_features
+
+    k = int(a.fit_index[j])
+    ball = objects.make_object(spec.kind, spec.material, spec.diameter_m)
+    freqs = (a.spectra.main_hz, *a.spectra.frequencies_hz)
+    true = np.array([ball.moment_tensor(f)[0, 0] for f in freqs])
+    want = spectral_features(true[:1], true[None, 1:])[0]
+    got = a.spectra.features()[k]
+    noise = a.classifier.noise or MeasurementNoise()
+    sd = noise.spectral_sd(np.array([a.targets.snr[j]]), a.spectra.ratio_snr[k][None])[0]
+    err = got - want
+    err[1::2] = np.angle(np.exp(1j * err[1::2]))
+    return [float(v) for v in err / sd]
 
 
 def _scores(rows: list[dict[str, Any]], name: str) -> dict[str, Any]:
@@ -109,27 +130,54 @@ def _scores(rows: list[dict[str, Any]], name: str) -> dict[str, Any]:
     }
 
 
-def spectral_figures(
-    n_items: int = 120, threat_every: int = 6, processes: int = 2, seed: int = 7
+#: the fields: (item seed, first session seed). The first is the field this section has
+#: always used; the second an independent one (other items, other sessions)
+FIELDS = ((7, 900), (13, 7000))
+
+
+def _field(
+    n_items: int, threat_every: int, processes: int, seed: int, session_seed: int
 ) -> dict[str, Any]:
-    """Acceptance 4 of issue 7 over a clutter field of ``n_items`` (see the module docstring)."""
     from targets_bench import clutter_items
 
     items = clutter_items(n_items, threat_every, seed=seed)
     with mp.get_context("spawn").Pool(processes) as pool:
-        rows = pool.map(_one_item, [(k, s, 900 + k) for k, s in enumerate(items)])
+        rows = pool.map(_one_item, [(k, s, session_seed + k) for k, s in enumerate(items)])
+    z = np.array([r["spectral_z"] for r in rows if "spectral_z" in r], float).reshape(-1, 6)
     return {
-        "n_items": n_items,
+        "seed": seed,
+        "session_seed": session_seed,
         "n_mines": sum(s.threat for s in items),
-        "carriers_hz": list(CARRIERS_HZ),
+        "z": z,
         "single": _scores(rows, "single"),
         "spectral": _scores(rows, "spectral"),
     }
 
 
+def spectral_figures(
+    n_items: int = 120, threat_every: int = 6, processes: int = 2
+) -> dict[str, Any]:
+    """Acceptance 4 of issue 7 over clutter fields of ``n_items`` (see the module docstring)."""
+    fields = [_field(n_items, threat_every, processes, s, s0) for s, s0 in FIELDS]
+    z = np.concatenate([f.pop("z") for f in fields])
+    return {
+        "n_items": n_items,
+        "carriers_hz": list(CARRIERS_HZ),
+        "fields": fields,
+        "n_balls_z": len(z),
+        "ball_z_rms": [
+            float(np.sqrt(np.nanmean(z[:, 0::2] ** 2))),
+            float(np.sqrt(np.nanmean(z[:, 1::2] ** 2))),
+        ],
+        "ball_z_median_abs": [
+            float(np.nanmedian(np.abs(z[:, 0::2]))),
+            float(np.nanmedian(np.abs(z[:, 1::2]))),
+        ],
+    }
+
+
 def spectral_section(f: dict[str, Any]) -> str:
     """The BENCHMARKS.md section of :func:`spectral_figures`."""
-    s, m = f["single"], f["spectral"]
 
     def pct(x: float) -> str:
         return f"{100 * x:.1f} %"
@@ -137,28 +185,48 @@ def spectral_section(f: dict[str, Any]) -> str:
     def ci(c: tuple[float, float]) -> str:
         return f"(95 % CI {100 * c[0]:.0f}-{100 * c[1]:.0f} %)"
 
-    better = "improves" if m["rejection_at_full_recall"] > s["rejection_at_full_recall"] else (
-        "does NOT improve"
-    )
+    rows = []
+    for fld in f["fields"]:
+        s, m = fld["single"], fld["spectral"]
+        gain = m["rejection_at_full_recall"] - s["rejection_at_full_recall"]
+        verdict = "improves" if gain > 0 else "does NOT improve"
+        name = f"field {fld['seed']} ({fld['n_mines']} mines)"
+        rows += [
+            f"| {name}: clutter rejection at 100 % threat recall | "
+            f"{pct(s['rejection_at_full_recall'])} {ci(s['rejection_ci95'])} | "
+            f"**{pct(m['rejection_at_full_recall'])}** {ci(m['rejection_ci95'])} | "
+            f"spectral {verdict} ({100 * gain:+.1f} points) |",
+            f"| the same: lowest p_threat of a detected mine | {s['lowest_threat_p']:.3f} | "
+            f"{m['lowest_threat_p']:.3f} | reported |",
+            f"| the same: AUC of p_threat (detected items) | {s['auc']:.3f} | {m['auc']:.3f} | "
+            "reported |",
+            f"| the same: classifier's likely-clutter (release on) among detected clutter / "
+            f"threat recall of that rule | {pct(s['likely_clutter'])} / "
+            f"{pct(s['threat_recall'])} | {pct(m['likely_clutter'])} / "
+            f"{pct(m['threat_recall'])} | reported / 100 % |",
+            f"| the same: detected mines / clutter | {s['n_threats']} / {s['n_clutter']} | "
+            f"{m['n_threats']} / {m['n_clutter']} | |",
+        ]
     carriers = ", ".join(f"{c:.0f}" for c in f["carriers_hz"])
+    table = "\n".join(rows)
+    zr, zp = f["ball_z_rms"]
+    mr, mp_ = f["ball_z_median_abs"]
     return f"""## Spectral discrimination on a multi-tone survey (issue 7, acceptance 4)
 
-How: `benchmarks/spectral_bench.py`. A clutter field of {f["n_items"]} items
-({f["n_mines"]} low-metal mines, the rest the simulator's clutter mix), each alone under a
-25 s `pinpoint` session with soil and markers and a multi-tone detector (8170 Hz plus
-{carriers} Hz, each carrier with the head's current and the detector's noise); positions
-from truth. Every session is imaged once and characterised twice on the same samples: the
-issue-6 classifier on the main carrier, and the same classifier with the spectral features
-(`log10 |M_c / M_0|` and `arg M_c` per carrier, `sweepmap.targets.spectral`). "Rejection at
-100 % recall": detected clutter below the lowest p_threat of any detected mine.
+How: `benchmarks/spectral_bench.py`. Two clutter fields of {f["n_items"]} items each (every
+sixth a low-metal mine, the rest the simulator's clutter mix; item seeds
+{" and ".join(str(s) for s, _ in FIELDS)}, other sessions), each item alone under a 25 s
+`pinpoint` session with soil and markers and a multi-tone detector (8170 Hz plus {carriers} Hz,
+each carrier with the head's current and the detector's noise); positions from truth. Every
+session is imaged once and characterised twice on the same samples: the issue-6 classifier
+and tensor likelihood on the main carrier, and the same with the spectral ratios
+(`log10 |M_c / M_0|` and `arg(M_c / M_0)` per carrier, `sweepmap.targets.spectral`) in both.
+"Rejection at 100 % recall": detected clutter below the lowest p_threat of any detected mine.
 
 | figure | main carrier only | with spectral features | goal |
 |---|---|---|---|
-| clutter rejection at 100 % threat recall | {pct(s["rejection_at_full_recall"])} {ci(s["rejection_ci95"])} | **{pct(m["rejection_at_full_recall"])}** {ci(m["rejection_ci95"])} | spectral {better} |
-| AUC of p_threat (detected items) | {s["auc"]:.3f} | {m["auc"]:.3f} | reported |
-| classifier's likely-clutter (release on) among detected clutter | {pct(s["likely_clutter"])} | {pct(m["likely_clutter"])} | reported |
-| threat recall of that rule | {pct(s["threat_recall"])} | {pct(m["threat_recall"])} | reported |
-| detected: mines / clutter | {s["n_threats"]} / {s["n_clutter"]} | {m["n_threats"]} / {m["n_clutter"]} | |
+{table}
+| the spectral noise model (`MeasurementNoise.spectral_sd`) on the {f["n_balls_z"]} detected balls of both fields (a ball's true spectrum is known): error / sd, RMS (median abs), ratio / phase | | {zr:.2f} ({mr:.2f}) / {zp:.2f} ({mp_:.2f}) | ~1 (0.67 for a normal) |
 """
 
 

@@ -179,42 +179,37 @@ def test_carrier_moments_recover_a_sphere_spectrum(material: str, diameter: floa
     assert (ratio > 0) == (material == "chrome-steel")
 
 
-def test_a_contradicting_spectrum_lowers_the_threat_probability() -> None:
-    # GIVEN the multi-tone classifier and a noise-free library draw of a threat
+def test_the_spectra_tell_the_library_items_apart_better() -> None:
+    # GIVEN the multi-tone classifier and noise-free draws of every library item, scored
+    # with their main-carrier features only (spectra missing: integrated out) and with their
+    # own spectra
     clf = ThreatClassifier(head=HeadConfig(), carriers_hz=CARRIERS, n_calibration=4000).fit()
-    rng = np.random.default_rng(1)
-    threat_items = np.flatnonzero(clf.item_threat_)
-    counts = np.zeros(len(clf.item_names_), dtype=np.int64)
-    counts[threat_items[0]] = 20
-    draws = clf.draw_library(counts, rng, noisy=False)
-    x = draws.iso
+    rng = np.random.default_rng(2)
+    d = clf.draw_library(np.full(len(clf.item_names_), 60), rng, noisy=False)
+    x = d.iso
+    moment = 10.0 ** x[:, 0] * np.exp(1j * x[:, 1])
     snr = np.full(len(x), 100.0)
-    csnr = np.full((len(x), len(CARRIERS)), 50.0)
-    own = features_from_inversion(
-        10.0 ** x[:, 0] * np.exp(1j * x[:, 1]), None, snr, x[:, 4:], csnr
-    )
-    # WHEN its spectrum is replaced by an aluminium foil-like one (moment rising with
-    # frequency, phase far below): the main-carrier features unchanged
-    foreign = x[:, 4:].copy()
-    foreign[:, 0::2] = -0.6
-    foreign[:, 1::2] = -1.2
-    other = features_from_inversion(
-        10.0 ** x[:, 0] * np.exp(1j * x[:, 1]), None, snr, foreign, csnr
-    )
-    # THEN the threat probability falls (the novelty test scores the main features only,
-    # so both stay "known")
-    p_own, p_other = clf.predict_proba(own), clf.predict_proba(other)
-    assert np.median(p_own) > 0.5
-    assert np.median(p_other) < 0.5 * np.median(p_own)
-    assert np.mean(clf.known(own)) > 0.9
-    # and without spectral features the same classifier still scores the main features
-    plain = features_from_inversion(10.0 ** x[:, 0] * np.exp(1j * x[:, 1]), None, snr)
+    csnr = np.full((len(x), len(CARRIERS)), 30.0)
+    own = features_from_inversion(moment, None, snr, x[:, 4:], csnr)
+    main = features_from_inversion(moment, None, snr, np.full_like(x[:, 4:], np.nan), csnr)
+    # WHEN the item posteriors are computed
+    rows = np.arange(len(x))
+    p_own = clf.item_posterior(own)[rows, d.item]
+    p_main = clf.item_posterior(main)[rows, d.item]
+    # THEN the spectra raise the posterior of the true item on average (log score), and the
+    # non-ferrous balls, which the main carrier's phase alone confuses with one another,
+    # are told apart (aluminium, brass: the induction curve moves with the conductivity)
+    assert np.mean(np.log(np.maximum(p_own, 1e-300))) > np.mean(np.log(np.maximum(p_main, 1e-300)))
+    for name in ("ball-aluminium", "ball-brass"):
+        sel = d.item == clf.item_names_.index(name)
+        assert np.median(p_own[sel]) > max(0.98, np.median(p_main[sel])), name
+    # the novelty test scores the main features only: the same with or without spectra
+    np.testing.assert_array_equal(clf.known(own), clf.known(main))
+    # and without spectral features the classifier refuses (it was fitted for three carriers)
+    plain = features_from_inversion(moment, None, snr)
     with pytest.raises(ValueError, match="extra carriers"):
         clf.predict_proba(plain)
-    missing = features_from_inversion(
-        10.0 ** x[:, 0] * np.exp(1j * x[:, 1]), None, snr, np.full_like(foreign, np.nan), csnr
-    )
-    assert np.all(np.isfinite(clf.predict_proba(missing)))
+    assert np.all(np.isfinite(clf.predict_proba(main)))
 
 
 def test_spectral_features_are_computed_in_the_targets_stage() -> None:
@@ -251,3 +246,17 @@ def test_spectral_features_are_computed_in_the_targets_stage() -> None:
     # ratio within 0.1 decade and phase within 0.15 rad at every carrier (noise, soil, drift)
     np.testing.assert_allclose(feats[0::2], want[0::2], atol=0.1)
     np.testing.assert_allclose(feats[1::2], want[1::2], atol=0.15)
+
+
+def test_spectral_features_are_free_of_a_common_geometry_factor() -> None:
+    # GIVEN the moments of a ball at four carriers, and the same scaled by a real factor of
+    # either sign (what a fixed-position isotropic fit reports for an elongated object: its
+    # sweeps weight the axes unevenly, the same at every carrier)
+    ball = objects.sphere(0.02, "aluminium")
+    m = np.array([ball.moment_tensor(f)[0, 0] for f in (8170.0, *CARRIERS)])
+    feats = spectral_features(m[:1], m[None, 1:])[0]
+    for g in (0.3, -0.3, -2.0):
+        # WHEN the features are computed THEN the factor cancels, its sign included
+        np.testing.assert_allclose(spectral_features(g * m[:1], g * m[None, 1:])[0], feats)
+    # and the phase is that of the ratio to the main carrier
+    np.testing.assert_allclose(feats[1::2], np.angle(m[1:] / m[0]))

@@ -93,3 +93,78 @@ def test_the_per_target_threshold_keeps_the_recall_of_mines_measured_so() -> Non
     print(f"mines below the per-target threshold: {below} of 300 (expected ~6)")
     assert below <= 15
     assert np.all(np.isfinite(ev.p_threat))
+
+
+CARRIERS = (1021.0, 2042.0, 4085.0)
+
+
+@pytest.fixture(scope="module")
+def like_multitone() -> TensorLikelihood:
+    clf = default_classifier(HeadConfig(), CARRIERS)
+    return TensorLikelihood(n_draws=300, n_threat_queries=1000, n_novelty_queries=300).fit(
+        clf, FREQ
+    )
+
+
+def test_a_multitone_likelihood_draws_the_spectra_of_its_own_instances(like_multitone) -> None:
+    # GIVEN the likelihood of a multi-tone classifier
+    like = like_multitone
+    assert like.spectra_ is not None and like.spectra_.shape == (len(like.tensors_), 6)
+    assert like.carriers_hz_ == CARRIERS
+    # THEN the physics holds in its draws: a small steel mine's moment falls with frequency
+    # (ratio to 8 kHz above 1 at 1 kHz), an aluminium ball's rises, and the phase of an
+    # aluminium ball at 1 kHz is well above its phase at 8 kHz (closer to the resistive limit)
+    mine = like.spectra_[_item_rows(like, "ap-mine-low-metal")]
+    alu = like.spectra_[_item_rows(like, "ball-aluminium")]
+    assert np.all(mine[:, 0] > 0) and np.all(alu[:, 0] < 0)
+    assert np.median(alu[:, 1]) > 0.3
+
+
+def test_a_contradicting_spectrum_lowers_the_tensor_evidence(like_multitone) -> None:
+    # GIVEN mine instances measured with a covariance that leaves the tensor ambiguous
+    # (p_threat 0.6-0.85 from the tensor alone), scored once with their own spectra and once
+    # with those of brass balls (the tensor features unchanged)
+    like = like_multitone
+    rows = _item_rows(like, "ap-mine-low-metal")[:6]
+    brass = _item_rows(like, "ball-brass")[:6]
+    cov = np.repeat(_cov(1e-6)[None], 6, 0)
+    sd = np.tile([0.03, 0.05], (6, 3))
+    assert like.spectra_ is not None
+    none = like.evaluate(like.tensors_[rows], cov, np.ones(6))
+    own = like.evaluate(like.tensors_[rows], cov, np.ones(6), like.spectra_[rows], sd)
+    foreign = like.evaluate(like.tensors_[rows], cov, np.ones(6), like.spectra_[brass], sd)
+    # THEN the mines' own spectra confirm them and the brass spectra contradict them
+    assert np.all((none.p_threat > 0.5) & (none.p_threat < 0.9))
+    assert np.median(own.p_threat) >= np.median(none.p_threat)
+    assert not np.any(own.releasable)
+    assert np.all(foreign.p_threat < 0.01)
+    # the novelty test stays on the tensor features: the same for both spectra
+    np.testing.assert_array_equal(own.known, foreign.known)
+    np.testing.assert_allclose(own.log_density, foreign.log_density)
+    with pytest.raises(ValueError, match="spectral_sd"):
+        like.evaluate(like.tensors_[rows], cov, np.ones(6), like.spectra_[rows])
+
+
+def test_the_multitone_threshold_keeps_the_recall_of_mines_measured_so() -> None:
+    # GIVEN one tensor covariance, a spectral sd per feature and a recall target of 98 %
+    clf = default_classifier(HeadConfig(), CARRIERS)
+    like = TensorLikelihood(
+        n_draws=300, n_threat_queries=1000, n_novelty_queries=300, target_recall=0.98
+    ).fit(clf, FREQ)
+    assert like.spectra_ is not None
+    cov = _cov(1.5e-7, seed=5)
+    sd = np.array([0.05, 0.1, 0.04, 0.08, 0.03, 0.06])
+    rng = np.random.default_rng(12)
+    pick = rng.choice(_item_rows(like, "ap-mine-low-metal"), 300)
+    # WHEN fresh mine estimates (tensor and spectra) are drawn with that noise and scored
+    w, v = np.linalg.eigh(cov)
+    root = v * np.sqrt(np.clip(w, 0, None))
+    c = _coefficients(like.tensors_[pick])
+    x = np.concatenate([c.real, c.imag], axis=1) + rng.standard_normal((300, 12)) @ root.T
+    est = _tensors(x[:, :6] + 1j * x[:, 6:])
+    spec = like.spectra_[pick] + rng.standard_normal((300, 6)) * sd
+    ev = like.evaluate(est, np.repeat(cov[None], 300, 0), np.ones(300), spec, np.tile(sd, (300, 1)))
+    # THEN about 2 % fall below their threshold (binomial(300, 0.02): 99.9 % upper bound 15)
+    below = int(np.sum(ev.p_threat < ev.threshold))
+    print(f"multi-tone mines below the per-target threshold: {below} of 300 (expected ~6)")
+    assert below <= 15

@@ -105,9 +105,12 @@ class TargetFeatures:
     flatness : (N,) float -- ``log10(|p2| / |p3|)``, NaN without a tensor fit.
     snr : (N,) float -- peak amplitude over the noise.
     spectral : (N, 2C) float or None -- per extra carrier of a multi-tone survey,
-        ``log10 |M_c / M_0|`` and ``arg M_c`` (:func:`sweepmap.targets.spectral.spectral_features`);
-        NaN where a carrier was not fitted; None for a single-frequency survey.
-    carrier_snr : (N, C) float or None -- the SNR of each extra carrier.
+        ``log10 |M_c / M_0|`` and ``arg(M_c / M_0)``
+        (:func:`sweepmap.targets.spectral.spectral_features`); NaN where a carrier was not
+        fitted; None for a single-frequency survey.
+    carrier_snr : (N, C) float or None -- the SNR of each spectral ratio ``M_c / M_0``:
+        ``1 / sqrt(1 / snr_c^2 + 1 / snr_0^2)`` of the two fixed-position fits
+        (:attr:`sweepmap.targets.spectral.CarrierMoments.ratio_snr`).
     """
 
     log10_m: FloatArray
@@ -212,7 +215,13 @@ def features_from_inversion(
 
 
 def spectral_features(moment_main: ComplexArray, moment: ComplexArray) -> FloatArray:
-    """Per extra carrier: ``log10 |M_c / M_0|`` and ``arg M_c`` (wrapped).
+    """Per extra carrier, the complex spectral ratio ``M_c / M_0``: ``log10 |M_c / M_0|`` and
+    ``arg(M_c / M_0)`` (wrapped to ``(-pi, pi]``).
+
+    Both parts are ratios, so a real geometry factor common to the carriers cancels, its sign
+    included: a fixed-position isotropic fit of an elongated object can report a negative
+    moment (the sweeps weight its axes unevenly), at every carrier alike; ``arg M_c`` alone
+    would then be off by pi for that reason only.
 
     Parameters
     ----------
@@ -228,9 +237,10 @@ def spectral_features(moment_main: ComplexArray, moment: ComplexArray) -> FloatA
     mc = np.asarray(moment, complex)
     mc = mc.reshape(len(m0), mc.shape[-1] if mc.ndim == 2 else 1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.log10(np.abs(mc)) - np.log10(np.abs(m0))[:, None]
-    phase = wrap_phase(np.angle(mc))
-    bad = ~np.isfinite(ratio) | ~np.isfinite(mc)
+        r = mc / m0[:, None]
+        ratio = np.log10(np.abs(r))
+    phase = np.angle(r)
+    bad = ~np.isfinite(ratio) | ~np.isfinite(r)
     ratio = np.where(bad, np.nan, ratio)
     phase = np.where(bad, np.nan, phase)
     out = np.empty((len(m0), 2 * mc.shape[1]))
@@ -333,9 +343,17 @@ class MeasurementNoise:
     shape_sys : float, decades -- of elongation and flatness.
     shape_rand : float, decades at SNR 1 (a tensor fit is much noisier than an isotropic one).
     ratio_sys : float, decades -- of the spectral ``log10 |M_c / M_0|``: the relative gain
-        calibration of two carriers (the depth error cancels in the ratio). The random part
-        of the ratio and of each carrier's phase uses ``log10_m_rand`` and ``phase_rand`` at
-        the carriers' SNRs (:meth:`spectral_sd`).
+        calibration of two carriers (the depth error cancels in the ratio). The spectral
+        phase ``arg(M_c / M_0)`` has ``phase_sys``.
+    spectral_rand : float -- relative error of a spectral ratio ``M_c / M_0`` at a ratio SNR
+        of 1 (:meth:`spectral_sd`). The ratio SNR is peak amplitude over the larger of the
+        white noise and the fit residual (:mod:`sweepmap.targets.spectral`), and the residual
+        of a fixed-position isotropic fit is model error, correlated over the imprint: it
+        does not average down over the samples as white noise would. Measured on a simulated
+        multi-tone clutter field (120 items, independent of the benchmark's: item seed 11,
+        session seeds 5000-5119; 264 ratios against the objects' true spectra): RMS of the
+        relative error times the ratio SNR 1.8 (magnitude) and 2.2 (phase), medians 0.8 and
+        0.7; 2.0 covers the RMS of both.
     carrier_floor : float -- relative residual of a carrier's fixed-position isotropic fit
         that no SNR removes (an anisotropic object seen as isotropic, smooth clutter): the
         carrier SNR of a library draw is ``1 / sqrt((1 / snr_c)^2 + carrier_floor^2)``, as the
@@ -351,6 +369,7 @@ class MeasurementNoise:
     shape_sys: float = 0.05
     shape_rand: float = 3.0
     ratio_sys: float = 0.02
+    spectral_rand: float = 2.0
     carrier_floor: float = 0.03
 
     def sd(self, snr: ArrayLike) -> FloatArray:
@@ -364,17 +383,17 @@ class MeasurementNoise:
     def spectral_sd(self, snr: ArrayLike, carrier_snr: ArrayLike) -> FloatArray:
         """(N, 2C) float, the 1-sigma of the spectral features (ratio, phase per carrier).
 
-        The ratio's random error adds those of both carriers; a carrier without an SNR
-        (NaN) gets the main carrier's.
+        ``carrier_snr`` is the SNR of each ratio ``M_c / M_0``; a ratio without one (NaN)
+        gets the main carrier's ``snr``.
         """
         s0 = np.maximum(np.atleast_1d(np.asarray(snr, dtype=float)), 1e-6)
         sc = np.asarray(carrier_snr, dtype=float)
         sc = sc if sc.ndim == 2 else sc.reshape(len(s0), -1)
         sc = np.maximum(np.where(np.isfinite(sc), sc, s0[:, None]), 1e-6)
-        rand = self.log10_m_rand / math.log(10.0) * np.sqrt(1.0 / sc**2 + 1.0 / s0[:, None] ** 2)
+        rel = self.spectral_rand / sc
         out = np.empty((len(s0), 2 * sc.shape[1]))
-        out[:, 0::2] = np.hypot(self.ratio_sys, rand)
-        out[:, 1::2] = np.hypot(self.phase_sys, self.phase_rand / sc)
+        out[:, 0::2] = np.hypot(self.ratio_sys, rel / math.log(10.0))
+        out[:, 1::2] = np.hypot(self.phase_sys, rel)
         return out
 
 
@@ -653,7 +672,8 @@ class ThreatClassifier:
             if carriers:
                 white = snr[:, None] * np.concatenate(gains)
                 floor = self._noise().carrier_floor
-                csnr = 1.0 / np.sqrt(1.0 / white**2 + floor**2)
+                # the ratio's SNR: both fixed-position fits, each with its floor
+                csnr = 1.0 / np.sqrt(1.0 / white**2 + 1.0 / snr[:, None] ** 2 + 2.0 * floor**2)
                 sd = np.concatenate([sd, self._noise().spectral_sd(snr, csnr)], axis=1)
             # independent errors: the two fits are different estimates (the spectral
             # features come from one fit, the same in both)

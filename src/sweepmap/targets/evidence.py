@@ -25,6 +25,16 @@ the same ``C``, are scored against the same densities. The threshold is the
 mines look like clutter gets a threshold near 0 and is never released. A target is "known"
 when its log density is above the ``novelty_quantile`` of simulated estimates of every item.
 
+On a multi-tone survey (a classifier with ``carriers_hz``) the features also hold the
+spectral ratios ``M_c / M_0`` of the fixed-position fits
+(:func:`sweepmap.targets.classify.spectral_features`). The library draws are seen at every
+carrier through the classifier's isotropic fit weights, exactly as the classifier draws them,
+and each target's spectral sd (:meth:`~sweepmap.targets.classify.MeasurementNoise.spectral_sd`
+at its ratio SNRs) widens the kernels and is drawn onto the simulated threat estimates. The
+ratios come from other fits than the tensor, so their errors are taken as independent of it.
+The novelty floor stays on the four tensor features, as the classifier's
+(:meth:`~sweepmap.targets.classify.ThreatClassifier.known`).
+
 The noise model covers the fit's noise and its geometry, not model error (two parts seen as
 one dipole, soil). That is why :func:`sweepmap.targets.run.characterise_targets` releases a
 target only when this test *and* the classifier's own rule both allow it. Hand-written: no
@@ -45,6 +55,7 @@ from sweepmap.targets.classify import (
     ThreatClassifier,
     _kernel_log_density,
     _shape_features,
+    spectral_features,
     wrap_phase,
 )
 from sweepmap.targets.invert import _principal
@@ -102,7 +113,7 @@ class TensorEvidence:
         simulated threat estimates with the same covariance.
     known : (N,) bool -- the features are within the simulated estimates of the library.
     releasable : (N,) bool -- ``p_threat < threshold`` and known.
-    log_density : (N,) float -- log mixture density of the features.
+    log_density : (N,) float -- log mixture density of the four tensor features.
     """
 
     p_threat: FloatArray
@@ -138,6 +149,11 @@ class TensorLikelihood:
     log_weight_ : (K,) float -- log prior of each item (the classifier's).
     sys_var_ : (4,) float -- the classifier's systematic floors squared (head calibration,
         soil, phase calibration: what the fit's covariance does not hold).
+    carriers_hz_ : tuple of float, Hz -- the classifier's extra carriers (empty: one
+        frequency).
+    spectra_ : (M, 2C) float or None -- the library instances' spectral features as the
+        fixed-position isotropic fits report them (None without extra carriers).
+    noise_ : MeasurementNoise -- the classifier's (for the spectral sds).
     """
 
     def __init__(
@@ -162,16 +178,28 @@ class TensorLikelihood:
         if len(lib) == 0:
             raise ValueError("the classifier has no library (trained on examples)")
         rng = np.random.default_rng(self.random_state)
-        tensors, items = [], []
+        carriers = tuple(float(f) for f in classifier.carriers_hz)
+        tensors, items, spectra = [], [], []
         for k, item in enumerate(lib):
-            moment_n, _ = item.draw_spectra((float(frequency_hz),), self.n_draws, rng)
+            moment_n, _ = item.draw_spectra((float(frequency_hz), *carriers), self.n_draws, rng)
             tensors.append(moment_n[0])
             items.append(np.full(self.n_draws, k, dtype=np.int64))
+            if carriers:
+                # what the spectral stage's fixed-position isotropic fits report (the
+                # classifier's draws do the same)
+                w = classifier.fit_weights_[
+                    rng.integers(len(classifier.fit_weights_), size=self.n_draws)
+                ]
+                m_iso = np.einsum("nij,fnij->fn", w, moment_n)
+                spectra.append(spectral_features(m_iso[0], m_iso[1:].T))
         self.tensors_ = np.concatenate(tensors)
         self.item_ = np.concatenate(items)
+        self.carriers_hz_ = carriers
+        self.spectra_ = np.concatenate(spectra) if carriers else None
         self.item_threat_ = np.asarray(classifier.item_threat_, dtype=bool)
         self.log_weight_ = np.log(np.asarray(classifier.item_weight_, dtype=float))
         noise = classifier.noise if classifier.noise is not None else MeasurementNoise()
+        self.noise_ = noise
         self.sys_var_ = (
             np.array([noise.log10_m_sys, noise.phase_sys, noise.shape_sys, noise.shape_sys]) ** 2
         )
@@ -185,23 +213,31 @@ class TensorLikelihood:
         return tensor_features(_tensors(noisy[:, :6] + 1j * noisy[:, 6:]))
 
     def _posterior(
-        self, centres: FloatArray, item: NDArray[np.int64], queries: FloatArray
+        self,
+        centres: FloatArray,
+        item: NDArray[np.int64],
+        queries: FloatArray,
+        s2: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
         """p_threat and log mixture density of ``queries`` under per-item kernel densities
-        of ``centres`` (Silverman bandwidths per item and feature, plus the floors)."""
+        of ``centres`` (Silverman bandwidths per item and feature, plus the per-query noise
+        variances ``s2``; None: the systematic floors of the four tensor features)."""
         keep = np.all(np.isfinite(centres), axis=1)
         centres, item = centres[keep], item[keep]
         order = np.lexsort((centres[:, 0], item))
         centres, item = np.ascontiguousarray(centres[order]), item[order]
         n_items = len(self.log_weight_)
         offsets = np.searchsorted(item, np.arange(n_items + 1)).astype(np.int64)
-        h2 = np.full((n_items, 4), 1e-6)
+        dims = centres.shape[1]
+        h2 = np.full((n_items, dims), 1e-6)
         for k in range(n_items):
             x = centres[offsets[k] : offsets[k + 1]]
             if len(x) > 1:
-                h2[k] = np.maximum((np.std(x, axis=0) * len(x) ** (-1.0 / 8.0)) ** 2, 1e-8)
+                h2[k] = np.maximum((np.std(x, axis=0) * len(x) ** (-1.0 / (dims + 4))) ** 2, 1e-8)
         q = np.ascontiguousarray(queries, dtype=float)
-        s2 = np.ascontiguousarray(np.broadcast_to(self.sys_var_, q.shape))
+        if s2 is None:
+            s2 = np.broadcast_to(self.sys_var_, q.shape)
+        s2 = np.ascontiguousarray(s2, dtype=float)
         logd = _kernel_log_density(q, s2, centres, offsets, h2) + self.log_weight_
         empty = offsets[1:] == offsets[:-1]
         logd[:, empty] = -np.inf
@@ -216,6 +252,8 @@ class TensorLikelihood:
         tensors: ComplexArray,
         covariances: FloatArray,
         chi2_dof: FloatArray,
+        spectral: FloatArray | None = None,
+        spectral_sd: FloatArray | None = None,
     ) -> TensorEvidence:
         """Score N tensor fits.
 
@@ -226,6 +264,10 @@ class TensorLikelihood:
             ``ee, nn, uu, en, eu, nu`` (:attr:`sweepmap.targets.invert.DipoleFit.coefficient_cov`).
         chi2_dof : (N,) float -- the fits' reduced chi-square; the covariance is scaled by
             ``max(1, chi2_dof)``.
+        spectral : (N, 2C) float or None -- the targets' spectral features (NaN: a carrier
+            not fitted, left out of that target's density); used when the likelihood was
+            fitted with the same carriers.
+        spectral_sd : (N, 2C) float or None -- their 1-sigma (required with ``spectral``).
 
         Returns
         -------
@@ -241,6 +283,17 @@ class TensorLikelihood:
         coef = _coefficients(self.tensors_)
         base = np.concatenate([coef.real, coef.imag], axis=1)
         threat_rows = np.flatnonzero(self.item_threat_[self.item_])
+        spec = spec_sd = None
+        if spectral is not None and self.spectra_ is not None:
+            spec = np.asarray(spectral, float).reshape(n, -1)
+            if spec.shape[1] != self.spectra_.shape[1]:
+                raise ValueError(
+                    f"spectral has {spec.shape[1] // 2} carriers, the likelihood was fitted "
+                    f"for {len(self.carriers_hz_)} ({list(self.carriers_hz_)} Hz)"
+                )
+            if spectral_sd is None:
+                raise ValueError("spectral_sd is required with spectral")
+            spec_sd = np.asarray(spectral_sd, float).reshape(spec.shape)
         for j in range(n):
             if not (np.all(np.isfinite(t[j])) and np.all(np.isfinite(cov[j]))):
                 continue
@@ -254,12 +307,27 @@ class TensorLikelihood:
             threat_q = self._estimates(base[pick], root, rng)
             all_q = self._estimates(base[rng.choice(len(base), self.n_novelty_queries)], root, rng)
             target = tensor_features(t[j][None])
+            s2 = None
+            if spec is not None and spec_sd is not None and self.spectra_ is not None:
+                # the spectra enter p_threat and the threshold; the novelty floor and the
+                # target's density for it stay on the tensor features (NaN: integrated out)
+                sd = np.where(np.isfinite(spec[j]), spec_sd[j], np.nan)
+                noise = rng.standard_normal((len(threat_q), len(sd))) * sd
+                centres = np.hstack([centres, self.spectra_])
+                threat_q = np.hstack([threat_q, self.spectra_[pick] + noise])
+                blank = np.full((len(all_q) + 1, len(sd)), np.nan)
+                all_q = np.hstack([np.vstack([target, all_q]), blank])
+                target = np.hstack([target, spec[j][None]])
+                var = np.concatenate([self.sys_var_, np.nan_to_num(sd, nan=1.0) ** 2])
+                s2 = np.broadcast_to(var, (1 + len(threat_q) + len(all_q), len(var)))
             p_all, log_all = self._posterior(
-                centres, self.item_, np.vstack([target, threat_q, all_q])
+                centres, self.item_, np.vstack([target, threat_q, all_q]), s2
             )
             p[j], logf[j] = p_all[0], log_all[0]
             p_threat_q = p_all[1 : 1 + len(threat_q)]
             log_q = log_all[1 + len(threat_q) :]
+            if s2 is not None:
+                logf[j], log_q = log_q[0], log_q[1:]
             thr[j] = float(np.quantile(p_threat_q, 1.0 - self.target_recall))
             floor = float(np.quantile(log_q[np.isfinite(log_q)], self.novelty_quantile))
             known[j] = bool(np.isfinite(logf[j]) and logf[j] >= floor)

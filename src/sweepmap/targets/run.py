@@ -104,8 +104,10 @@ def _with_tensor_evidence(
     clf: ThreatClassifier,
     p_threat: np.ndarray,
     category: np.ndarray,
+    spectra: CarrierMoments | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """p_threat and categories with the tensor fits scored under their own covariance.
+    """p_threat and categories with the tensor fits scored under their own covariance
+    (and, on a multi-tone survey, with the spectral ratios of ``spectra`` beside them).
 
     A tensor fit's ``p_threat`` is that of :class:`~sweepmap.targets.evidence.TensorLikelihood`
     (the classifier's assumed feature noise is wrong in kind for a tensor: docs/targets.md).
@@ -124,10 +126,17 @@ def _with_tensor_evidence(
     like = _tensor_likelihood(clf, float(frequency_hz)) if rows else None
     if like is None:
         return p_threat, category
+    spec = spec_sd = None
+    if spectra is not None and clf.carriers_hz:
+        snr = np.array([fits[k].snr for k in rows], float)
+        spec = spectra.features()[rows]
+        spec_sd = like.noise_.spectral_sd(snr, spectra.ratio_snr[rows])
     ev = like.evaluate(
         np.array([fits[k].tensor for k in rows]),
         np.array([fits[k].coefficient_cov for k in rows]),
         np.array([fits[k].chi2_dof for k in rows], float),
+        spec,
+        spec_sd,
     )
     p, cat = p_threat.copy(), category.astype(object)
     for i, k in enumerate(rows):
@@ -331,12 +340,19 @@ def _dig_list(
     snr = np.array([f.snr for f in fits], dtype=float)
     ok = np.array([f.converged and np.all(np.isfinite(f.position_n)) for f in fits], dtype=bool)
     if spectra is not None and clf.carriers_hz:
-        features = features_from_inversion(pol, principal, snr, spectra.features(), spectra.snr)
+        features = features_from_inversion(
+            pol, principal, snr, spectra.features(), spectra.ratio_snr
+        )
     else:
         features = features_from_inversion(pol, principal, snr)
     cls = clf.classify(features, ok)
     p_threat, category = _with_tensor_evidence(
-        fits, frequency_hz, clf, np.asarray(cls.p_threat, float), np.asarray(cls.category, str)
+        fits,
+        frequency_hz,
+        clf,
+        np.asarray(cls.p_threat, float),
+        np.asarray(cls.category, str),
+        spectra if clf.carriers_hz else None,
     )
     material = np.full(n, "unknown", dtype=object)
     diameter = np.full(n, np.nan)

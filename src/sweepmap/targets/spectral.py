@@ -16,9 +16,10 @@ The spectral features (:func:`spectral_features`) are, per extra carrier ``c``,
   the fit scales every carrier's ``|M|`` alike, so the ratio is much better determined than
   ``|M|`` itself; it rises with frequency for a non-ferrous conductor (induction) and falls
   for a ferrous one (its permeable in-phase part is cancelled by eddy currents);
-* ``arg M_c`` [rad], wrapped like the main phase
-  (:func:`sweepmap.targets.classify.wrap_phase`): the phase spectrum, which moves along the
-  induction curve with ``omega mu sigma a^2`` -- material and size together.
+* ``arg(M_c / M_0)`` [rad]: the phase spectrum relative to the main carrier, which moves
+  along the induction curve with ``omega mu sigma a^2`` -- material and size together. Being
+  a ratio it is free of the fit's geometry factor, sign included (an elongated object seen
+  by a fixed-position isotropic fit can come out negative at every carrier).
 
 Hand-written: no library fits moments of a dipole at fixed positions through a head model.
 """
@@ -80,6 +81,13 @@ class CarrierMoments:
     def features(self) -> FloatArray:
         """(N, 2C) float: :func:`spectral_features` of these moments."""
         return spectral_features(self.moment_main, self.moment)
+
+    @property
+    def ratio_snr(self) -> FloatArray:
+        """(N, C) float: SNR of each spectral ratio ``M_c / M_0``, both fits' noise together
+        (``1 / sqrt(1 / snr_c^2 + 1 / snr_0^2)``)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.asarray(1.0 / np.sqrt(1.0 / self.snr**2 + 1.0 / self.snr_main[:, None] ** 2))
 
 
 def _fit_carrier(
