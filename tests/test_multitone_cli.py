@@ -34,7 +34,8 @@ def test_simulate_then_spectra(tmp_path: Path) -> None:
 
 def test_spectra_errors_are_messages(tmp_path: Path) -> None:
     r = runner.invoke(app, ["spectra", str(tmp_path / "none.parquet"), "--out", str(tmp_path)])
-    assert r.exit_code == 2 and "no such recording" in r.output
+    # the console wraps a long path at its width: compare with the line breaks taken out
+    assert r.exit_code == 2 and "no such recording" in " ".join(r.output.split())
     r = runner.invoke(app, ["spectra-simulate", "--object", "bronze20", "--out",
                             str(tmp_path / "x.parquet")])
     assert r.exit_code == 2 and "MATERIAL" in r.output

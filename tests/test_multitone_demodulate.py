@@ -104,3 +104,21 @@ def test_air_reference_must_match_and_subtracts_the_residual() -> None:
     s2 = demodulate(air.tx, air.rx, FS, CARRIERS, PERIOD)
     with pytest.raises(ValueError, match="other carriers"):
         object_spectrum(s, 1.0, 1.0, s2)
+
+
+def test_the_basis_product_and_the_fft_give_the_same_amplitudes(monkeypatch) -> None:
+    # GIVEN blocks of a noisy multisine with ten carriers
+    from sweepmap.multitone import demodulate as dm
+
+    rng = np.random.default_rng(4)
+    amps = rng.uniform(0.1, 2.0, CARRIERS.size)
+    ph = rng.uniform(-math.pi, math.pi, CARRIERS.size)
+    x = _multisine(20_000, amps, ph, extra=1.0) + rng.normal(0.0, 0.1, 20_000)
+    # WHEN they are projected onto the carriers' basis (the default for ten carriers) and,
+    # with the limit set to zero, by one real FFT per block
+    product = demodulate(x, x, FS, CARRIERS, PERIOD)
+    monkeypatch.setattr(dm, "MAX_PROJECTION_CARRIERS", 0)
+    fft = demodulate(x, x, FS, CARRIERS, PERIOD)
+    # THEN both are the DFT at the carrier bins, to round-off
+    np.testing.assert_allclose(product.tx, fft.tx, rtol=0, atol=1e-12)
+    assert product.n_blocks == fft.n_blocks == 10

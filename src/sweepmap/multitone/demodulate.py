@@ -2,9 +2,11 @@
 
 Each block of whole excitation periods (``n`` samples) is projected onto the carriers,
 ``A_k = (2 / n) sum_j x_j exp(-i omega_k t_j)`` with ``t_j = j / f_s`` counted from the block's
-first sample: the DFT at the carrier bins (what Goertzel's recursion computes for one bin),
-taken from one real FFT per block (``scipy.fft.rfft`` on one core; with ten or more carriers
-the FFT is cheaper than ten Goertzel passes). Window: the
+first sample: the DFT at the carrier bins (what Goertzel's recursion computes for one bin).
+With few carriers it is one matrix product of the blocks with the carriers' cosines and sines
+(``(B, n) @ (n, 2K)``, the basis built once per block length); with many, one real FFT per
+block (``scipy.fft.rfft``), whose cost does not grow with the carriers. Both give the same
+numbers to round-off (tested). Window: the
 carriers are harmonics of ``1 / (n / f_s)``, so over whole periods the rectangular window is
 exact -- the other harmonics fall on the zeros of its kernel and nothing leaks; a taper would
 only widen the noise bandwidth. Blocks start at whole multiples of the block length from the
@@ -25,6 +27,7 @@ object's polarisability (a sphere below the head's sensitive zone), with the con
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from fractions import Fraction
@@ -150,11 +153,36 @@ def carrier_bins(frequency_hz: ArrayLike, block_samples: int, sample_rate_hz: fl
     return np.rint(cycles).astype(np.int64)
 
 
+#: Up to this many carriers the projection onto the carriers' basis is used, above it one
+#: real FFT per block. Measured on one core (1000 blocks of 2000 samples, medians of 9, on
+#: 2026-12-25): the product took 0.53 of the FFT's time with 10 carriers, 0.82 with 20,
+#: 1.08 with 30 and 1.33 with 40.
+MAX_PROJECTION_CARRIERS = 24
+
+#: The basis of a block is at most this many float64 values (n x 2K; 16 MB).
+_MAX_BASIS_VALUES = 2_000_000
+
+
+@functools.lru_cache(maxsize=8)
+def _basis(n: int, bins: tuple[int, ...]) -> FloatArray:
+    """(n, 2K) float: ``(2 / n) cos`` and ``-(2 / n) sin`` of ``2 pi k j / n`` for each bin
+    ``k`` (the angle from ``k j mod n`` in integers, exact for any block length)."""
+    j = np.arange(n, dtype=np.int64)[:, None]
+    angle = (2.0 * math.pi / n) * ((j * np.asarray(bins, dtype=np.int64)[None, :]) % n)
+    out = np.concatenate([np.cos(angle), -np.sin(angle)], axis=1) * (2.0 / n)
+    out.setflags(write=False)
+    return out
+
+
 def _project(blocks: FloatArray, bins: NDArray[np.int64]) -> ComplexArray:
-    # one real FFT per block on one core (pocketfft, workers=1): about 3 ms per 1e6 samples,
-    # predictable whatever else the machine runs, unlike a multi-threaded BLAS product
+    """(B, K) complex amplitudes of (B, n) blocks at the carrier bins."""
+    n, k = blocks.shape[1], bins.size
+    if k <= MAX_PROJECTION_CARRIERS and 2 * k * n <= _MAX_BASIS_VALUES:
+        prod = blocks @ _basis(n, tuple(int(v) for v in bins))
+        return np.asarray(prod[:, :k] + 1j * prod[:, k:])
+    # one real FFT per block on one core (pocketfft, workers=1)
     spec = scipy.fft.rfft(blocks, axis=1, workers=1)
-    out: ComplexArray = spec[:, bins] * (2.0 / blocks.shape[1])
+    out: ComplexArray = spec[:, bins] * (2.0 / n)
     return out
 
 
