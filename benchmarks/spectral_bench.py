@@ -230,9 +230,79 @@ and tensor likelihood on the main carrier, and the same with the spectral ratios
 """
 
 
+#: the field that measured ``MeasurementNoise.spectral_rand``: other items and sessions than
+#: :data:`FIELDS`
+CALIBRATION_FIELD = (11, 5000)
+
+
+def _calibration_item(args: tuple[int, Any, int]) -> list[list[float]]:
+    """Relative errors times the ratio SNR of one item's spectral ratios against its true
+    spectrum (the parts' ``trace / 3``; exact for a ball)."""
+    from sweepmap.pipeline import image_session
+    from sweepmap.sim.scenario import RandomTargets, load_scenario
+    from sweepmap.sim.simulate import simulate
+    from sweepmap.sim.targets import target_parts
+    from sweepmap.sim.truth import truth_navigation
+    from sweepmap.targets import characterise_targets, match_targets
+
+    _, spec, seed = args
+    sc = load_scenario("pinpoint", seed=seed, duration_s=25.0)
+    sc = replace(
+        sc,
+        targets=(spec,),
+        random_targets=RandomTargets(),
+        reference_passes=(),
+        detector=replace(sc.detector, carriers_hz=CARRIERS_HZ),
+    )
+    session = simulate(sc)
+    im = image_session(session, truth_navigation(session, sc))
+    a = characterise_targets(
+        im.balanced, im.maps, im.head, markers=session.markers,
+        soil_shape=im.balance.height_law(im.balanced),
+    )
+    assert session.truth is not None and a.spectra is not None
+    t = a.targets
+    j = int(match_targets(t.position_n[:, 0], t.position_n[:, 1], session.truth.targets,
+                          halo=0.05).target_of_truth[0])
+    if j < 0:
+        return []
+    i = int(a.fit_index[j])
+    freqs = (a.spectra.main_hz, *a.spectra.frequencies_hz)
+    parts = target_parts(spec)
+    true = np.array([sum(np.trace(q.moment_n(f)) for q in parts) / 3.0 for f in freqs])
+    err = (a.spectra.moment[i] / a.spectra.moment_main[i]) / (true[1:] / true[0])
+    snr_r = a.spectra.ratio_snr[i]
+    return [[float(np.log(abs(e)) * s), float(np.angle(e) * s)] for e, s in zip(err, snr_r, strict=True)]
+
+
+def spectral_noise_calibration(n_items: int = 120, processes: int = 2) -> dict[str, float]:
+    """What ``MeasurementNoise.spectral_rand`` stands for, measured on
+    :data:`CALIBRATION_FIELD`: RMS and median absolute of the relative error of the spectral
+    ratios times their SNR, magnitude and phase (``python benchmarks/spectral_bench.py
+    --calibrate``; about 4 minutes on two cores)."""
+    from targets_bench import clutter_items
+
+    seed, session_seed = CALIBRATION_FIELD
+    items = clutter_items(n_items, 6, seed=seed)
+    with mp.get_context("spawn").Pool(processes) as pool:
+        rows = pool.map(_calibration_item, [(k, s, session_seed + k) for k, s in enumerate(items)])
+    u = np.array([v for r in rows for v in r], float).reshape(-1, 2)
+    u = u[np.all(np.isfinite(u), axis=1)]
+    return {
+        "n_ratios": len(u),
+        "magnitude_rms": float(np.sqrt(np.mean(u[:, 0] ** 2))),
+        "phase_rms": float(np.sqrt(np.mean(u[:, 1] ** 2))),
+        "magnitude_median_abs": float(np.median(np.abs(u[:, 0]))),
+        "phase_median_abs": float(np.median(np.abs(u[:, 1]))),
+    }
+
+
 if __name__ == "__main__":
     import json
 
+    if "--calibrate" in sys.argv:
+        print(json.dumps(spectral_noise_calibration(), indent=2))
+        raise SystemExit(0)
     figures = spectral_figures()
     print(json.dumps(figures, indent=2, default=float))
     print(spectral_section(figures))

@@ -351,9 +351,10 @@ class MeasurementNoise:
         of a fixed-position isotropic fit is model error, correlated over the imprint: it
         does not average down over the samples as white noise would. Measured on a simulated
         multi-tone clutter field (120 items, independent of the benchmark's: item seed 11,
-        session seeds 5000-5119; 264 ratios against the objects' true spectra): RMS of the
-        relative error times the ratio SNR 1.8 (magnitude) and 2.2 (phase), medians 0.8 and
-        0.7; 2.0 covers the RMS of both.
+        session seeds 5000-5119; 264 ratios against the objects' true spectra;
+        ``python benchmarks/spectral_bench.py --calibrate``): RMS of the relative error times
+        the ratio SNR 1.76 (magnitude) and 1.63 (phase), median absolute 0.78 and 0.67;
+        2.0 covers the RMS of both.
     carrier_floor : float -- relative residual of a carrier's fixed-position isotropic fit
         that no SNR removes (an anisotropic object seen as isotropic, smooth clutter): the
         carrier SNR of a library draw is ``1 / sqrt((1 / snr_c)^2 + carrier_floor^2)``, as the
