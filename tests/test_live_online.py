@@ -197,3 +197,27 @@ def test_no_sample_dropped_at_ten_times_real_time(session: Session, tmp_path: Pa
     assert summary.acked["imu"] == n_imu - 1
     # every sample after the alignment got its estimate
     assert summary.estimates >= n_imu - 5.5 * 100
+
+
+def test_online_filter_reconstructs_clipped_gyro_runs_as_the_offline_one() -> None:
+    # GIVEN a session whose gyroscope clips at 0.9 rad/s in the sweeps (423 samples)
+    import dataclasses
+
+    from sweepmap.sim.faults import FaultSpec
+
+    sc = load_scenario("pinpoint", seed=1, duration_s=20)
+    sc = dataclasses.replace(sc, faults=(FaultSpec("gyroscope", "saturated", value=0.9),))
+    clipped = simulate(sc)
+    assert np.any(np.abs(clipped.imu.gyro_i) >= 0.9, axis=1).sum() > 300
+    # WHEN it is fed to the online navigator (no markers: the unaided filter alone)
+    nav = _feed(clipped, markers=False, speed=None).navigator
+    assert nav is not None and nav.initialised
+    traj = nav.trajectory(-np.inf, nav.t[nav.k_def])
+    off = navigate(clipped, None, smooth=False).filtered
+    k = len(traj.time)
+    # THEN the definitive filter reconstructed the clipped runs before integrating them and
+    # keeps the offline causal filter's error budget (read as clipped, it drifted 12 m)
+    assert nav.repaired_samples > 300
+    e_on = _rms_error(clipped, traj.time, traj.position_n, 6.0)
+    e_off = _rms_error(clipped, off.time[:k], off.position_n[:k], 6.0)
+    assert np.all(e_on <= 1.25 * e_off + 0.01), (e_on, e_off)

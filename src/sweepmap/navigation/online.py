@@ -19,6 +19,14 @@ control step, for ``history_s``), so every fix is fused at its own epoch.
 
 Initialisation is that of :func:`sweepmap.navigation.run.prepare` (levelling, compass,
 initial covariance) run on the samples buffered until the first static period has ended.
+
+Clipped IMU runs are reconstructed as in the batch navigation
+(:func:`sweepmap.navigation.screen.reconstruct_clipped`) just before the definitive filter
+integrates them, ``lag_s`` behind the newest sample, so a run shorter than that has its
+unclipped neighbours on both sides. The clipping rule sees the last ``clip_window_s`` of the
+stream (a limit is a pile-up of readings at the stream's extreme value); the reconstruction's
+error is the filter's extra process noise on that axis, as offline. The head estimate
+integrates the readings as they came. Stuck and garbage samples are not screened live.
 """
 
 from __future__ import annotations
@@ -40,7 +48,14 @@ from sweepmap.navigation.aiding.rows import Rows, concatenate, empty_rows
 from sweepmap.navigation.aiding.static import detect_static, static_control
 from sweepmap.navigation.aiding.turns import turn_control
 from sweepmap.navigation.config import SOURCES, NavigationConfig
-from sweepmap.navigation.run import Prepared, coil_trajectory, noise_parameters, prepare
+from sweepmap.navigation.run import (
+    Prepared,
+    _body_variance,
+    coil_trajectory,
+    noise_parameters,
+    prepare,
+)
+from sweepmap.navigation.screen import _clipped, reconstruct_clipped
 from sweepmap.navigation.strapdown import N_ERROR, N_NOMINAL
 from sweepmap.physics import earth
 from sweepmap.types import (
@@ -54,7 +69,7 @@ from sweepmap.types import (
     SessionConfig,
 )
 
-#: the live filter does not screen its stream (see ``navigation.screen``): no extra noise
+#: no extra process noise (nothing reconstructed yet)
 _NO_QX = np.zeros((0, 6))
 
 
@@ -118,6 +133,8 @@ class OnlineNavigator:
         Longest wait for the end of the first static period before aligning anyway [s].
     history_s : float
         How far back a late marker fix can rewind the filter [s].
+    clip_window_s : float
+        Stream the clipping rule sees before each definitive step [s] (the module docstring).
     """
 
     def __init__(
@@ -131,6 +148,7 @@ class OnlineNavigator:
         window_s: float = 6.0,
         init_max_s: float = 10.0,
         history_s: float = 8.0,
+        clip_window_s: float = 30.0,
     ) -> None:
         self.config = config
         self.markers = markers
@@ -141,6 +159,7 @@ class OnlineNavigator:
         self.window_s = window_s
         self.init_max_s = init_max_s
         self.history_s = history_s
+        self.clip_window_s = clip_window_s
         if config.imu.units == "counts" and calibration is None:
             raise ValueError("the IMU is in raw counts: online navigation needs a calibration")
         self._r_bi = rotations.as_matrix(config.imu.quat_bi)
@@ -180,6 +199,9 @@ class OnlineNavigator:
         self._ck_p = np.zeros((2, N_ERROR, N_ERROR))
         self._empty_p = np.zeros((1, N_ERROR, N_ERROR))
         self._no_rows = empty_rows()
+        #: samples whose clipped components were reconstructed, and whether any was
+        self.repaired_samples = 0
+        self._any_qx = False
 
     # -- storage -----------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:
@@ -203,6 +225,7 @@ class OnlineNavigator:
         self.pdiag = grow(g("pdiag"), (cap, N_ERROR), np.float32)
         self.coil = grow(g("coil"), (cap, 3), np.float32)
         self.dx = grow(g("dx"), (cap, N_ERROR))
+        self.qx = grow(g("qx"), (cap, 6))
         self._cap = cap
         self._has_mag = getattr(self, "_has_mag", True)
         self._has_temp = getattr(self, "_has_temp", True)
@@ -415,7 +438,7 @@ class OnlineNavigator:
         n_resets = np.zeros(1, np.int64)
         kf.run_filter(
             self.t[:n], self.gyro_b[:n], self.acc_b[:n], prep.gravity_n, prep.earth_rate_n,
-            prep.lever_b, prep.qc, _NO_QX, prep.corr_len, x, p, k_from, k_to, 0, rows.epoch,
+            prep.lever_b, prep.qc, self._qx(), prep.corr_len, x, p, k_from, k_to, 0, rows.epoch,
             rows.group, rows.source, rows.kind, rows.z, rows.r, rows.par, prep.gates,
             prep.timeouts, False, status, tel, self._last_fused, self._dist_last, r_epoch,
             r_source, r_dx, n_resets, self.nom, self.pdiag, self.coil, self.dx, k_to,
@@ -445,12 +468,64 @@ class OnlineNavigator:
         target = int(np.searchsorted(self.t[:n], self.t[n - 1] - self.lag_s, side="right")) - 1
         target = min(target, n - 2)
         if target > self.k_def:
+            self._repair_clipped(self.k_def, target)
             rows = self._control_rows(self.k_def, target)
             self._drop_used_fixes(target)
             counts = self._run(self.k_def, target, self._x_def, self._p_def, rows)
             self._rows_after.append((rows, counts))
             self._checkpoint()
         self._propagate_head()
+
+    def _repair_clipped(self, k_from: int, k_to: int) -> None:
+        """Reconstruct the clipped components of the samples ``(k_from, k_to]`` (raw, then
+        calibrated and in body axes again) and set their extra process noise."""
+        n = self.n
+        a = int(np.searchsorted(self.t[:n], self.t[n - 1] - self.clip_window_s))
+        lo, hi = max(k_from + 1, a), k_to + 1
+        if hi <= lo:
+            return
+        t = self.t[a:n]
+        usable = np.ones(t.size, dtype=bool)
+        fixed, var = {}, {}
+        for name, raw in (("acc", self.raw_acc[a:n]), ("gyro", self.raw_gyro[a:n])):
+            # a clipped reading sits at its window's extreme value: most steps have none
+            seg = raw[lo - a : hi - a]
+            if not np.any((seg == raw.max(axis=0)) | (seg == raw.min(axis=0))):
+                continue
+            clipped = _clipped(raw, t)
+            if not clipped[lo - a : hi - a].any():
+                continue
+            values, v, failed = reconstruct_clipped(t, raw, clipped, usable)
+            # a run without its neighbours yet (longer than the lag) is integrated as read
+            keep = clipped.any(axis=1) & ~failed
+            values[~keep] = raw[~keep]
+            v[~keep] = 0.0
+            fixed[name], var[name] = values[lo - a : hi - a], v[lo - a : hi - a]
+        if not fixed:
+            return
+        acc = fixed.get("acc", self.raw_acc[lo:hi])
+        gyro = fixed.get("gyro", self.raw_gyro[lo:hi])
+        if self.calibration is not None:
+            temp = self.raw_temp[lo:hi].copy() if self._has_temp else None
+            cal = apply_calibration(
+                ImuData(self.t[lo:hi].copy(), acc, gyro, None, temp), self.calibration
+            )
+            acc, gyro = cal.acc_i, cal.gyro_i
+        self.acc_b[lo:hi] = acc @ self._r_bi.T
+        self.gyro_b[lo:hi] = gyro @ self._r_bi.T
+        zero = np.zeros((hi - lo, 3))
+        self.qx[lo:hi, :3] = _body_variance(
+            var.get("acc", zero), self._r_bi, self.calibration, "accelerometer"
+        )
+        self.qx[lo:hi, 3:] = _body_variance(
+            var.get("gyro", zero), self._r_bi, self.calibration, "gyroscope"
+        )
+        repaired = np.any(self.qx[lo:hi] > 0.0, axis=1)
+        self.repaired_samples += int(repaired.sum())
+        self._any_qx = self._any_qx or bool(repaired.any())
+
+    def _qx(self) -> FloatArray:
+        return self.qx[: self.n] if self._any_qx else _NO_QX
 
     def _drop_used_fixes(self, k_to: int) -> None:
         # fixes stay available for a rewind within the history; older ones are dropped
@@ -561,8 +636,8 @@ class OnlineNavigator:
         z1 = np.zeros(1, np.int64)
         kf.run_filter(
             self.t[s:n], self.gyro_b[s:n], self.acc_b[s:n], prep.gravity_n, prep.earth_rate_n,
-            prep.lever_b, prep.qc, _NO_QX, prep.corr_len, x, p, k_begin, k_end, 0, e.epoch, e.group,
-            e.source, e.kind, e.z, e.r, e.par, prep.gates, prep.timeouts, False,
+            prep.lever_b, prep.qc, self._qx()[s:], prep.corr_len, x, p, k_begin, k_end, 0,
+            e.epoch, e.group, e.source, e.kind, e.z, e.r, e.par, prep.gates, prep.timeouts, False,
             np.zeros(0, np.int64), np.zeros((0, 3)), lf, dl, z1, z1, np.zeros((1, N_ERROR)),
             np.zeros(1, np.int64), nom, pd, coil, dx, k_end, self._ck_x, self._ck_p,
             self._empty_p, self._empty_p, self._empty_p,
