@@ -35,14 +35,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 CARRIERS_HZ = (1021.0, 2042.0, 4085.0)
 
 
-def _one_item(args: tuple[int, Any, int]) -> dict[str, Any]:
+def _imaged_item(spec: Any, seed: int) -> tuple[Any, Any]:
+    """One item alone under a 25 s multi-tone pinpoint session, imaged on the truth
+    trajectory: (session, ImagingResult)."""
     from sweepmap.pipeline import image_session
     from sweepmap.sim.scenario import RandomTargets, load_scenario
     from sweepmap.sim.simulate import simulate
     from sweepmap.sim.truth import truth_navigation
-    from sweepmap.targets import characterise_targets, match_targets
 
-    k, spec, seed = args
     sc = load_scenario("pinpoint", seed=seed, duration_s=25.0)
     sc = replace(
         sc,
@@ -52,7 +52,14 @@ def _one_item(args: tuple[int, Any, int]) -> dict[str, Any]:
         detector=replace(sc.detector, carriers_hz=CARRIERS_HZ),
     )
     session = simulate(sc)
-    im = image_session(session, truth_navigation(session, sc))
+    return session, image_session(session, truth_navigation(session, sc))
+
+
+def _one_item(args: tuple[int, Any, int]) -> dict[str, Any]:
+    from sweepmap.targets import characterise_targets, match_targets
+
+    k, spec, seed = args
+    session, im = _imaged_item(spec, seed)
     row: dict[str, Any] = {
         "k": k,
         "kind": spec.kind,
@@ -238,24 +245,11 @@ CALIBRATION_FIELD = (11, 5000)
 def _calibration_item(args: tuple[int, Any, int]) -> list[list[float]]:
     """Relative errors times the ratio SNR of one item's spectral ratios against its true
     spectrum (the parts' ``trace / 3``; exact for a ball)."""
-    from sweepmap.pipeline import image_session
-    from sweepmap.sim.scenario import RandomTargets, load_scenario
-    from sweepmap.sim.simulate import simulate
     from sweepmap.sim.targets import target_parts
-    from sweepmap.sim.truth import truth_navigation
     from sweepmap.targets import characterise_targets, match_targets
 
     _, spec, seed = args
-    sc = load_scenario("pinpoint", seed=seed, duration_s=25.0)
-    sc = replace(
-        sc,
-        targets=(spec,),
-        random_targets=RandomTargets(),
-        reference_passes=(),
-        detector=replace(sc.detector, carriers_hz=CARRIERS_HZ),
-    )
-    session = simulate(sc)
-    im = image_session(session, truth_navigation(session, sc))
+    session, im = _imaged_item(spec, seed)
     a = characterise_targets(
         im.balanced, im.maps, im.head, markers=session.markers,
         soil_shape=im.balance.height_law(im.balanced),
