@@ -50,12 +50,12 @@ from sweepmap.navigation.aiding.turns import turn_control
 from sweepmap.navigation.config import SOURCES, NavigationConfig
 from sweepmap.navigation.run import (
     Prepared,
-    _body_variance,
+    body_variance,
     coil_trajectory,
     noise_parameters,
     prepare,
 )
-from sweepmap.navigation.screen import _clipped, reconstruct_clipped
+from sweepmap.navigation.screen import clipped_components, reconstruct_clipped
 from sweepmap.navigation.strapdown import N_ERROR, N_NOMINAL
 from sweepmap.physics import earth
 from sweepmap.types import (
@@ -492,7 +492,7 @@ class OnlineNavigator:
             seg = raw[lo - a : hi - a]
             if not np.any((seg == raw.max(axis=0)) | (seg == raw.min(axis=0))):
                 continue
-            clipped = _clipped(raw, t)
+            clipped = clipped_components(raw, t)
             if not clipped[lo - a : hi - a].any():
                 continue
             values, v, failed = reconstruct_clipped(t, raw, clipped, usable)
@@ -514,10 +514,10 @@ class OnlineNavigator:
         self.acc_b[lo:hi] = acc @ self._r_bi.T
         self.gyro_b[lo:hi] = gyro @ self._r_bi.T
         zero = np.zeros((hi - lo, 3))
-        self.qx[lo:hi, :3] = _body_variance(
+        self.qx[lo:hi, :3] = body_variance(
             var.get("acc", zero), self._r_bi, self.calibration, "accelerometer"
         )
-        self.qx[lo:hi, 3:] = _body_variance(
+        self.qx[lo:hi, 3:] = body_variance(
             var.get("gyro", zero), self._r_bi, self.calibration, "gyroscope"
         )
         repaired = np.any(self.qx[lo:hi] > 0.0, axis=1)

@@ -120,7 +120,7 @@ def _field_is_the_sites(
     return abs(dip - dip_site) < config.align_dip_tolerance
 
 
-def _body_variance(
+def body_variance(
     var_i: FloatArray, r_bi: FloatArray, calibration: Calibration | None, triad: str
 ) -> FloatArray:
     """(N, 3) variances of sensor-axis readings carried into calibrated body axes: through the
@@ -162,8 +162,8 @@ def prepare(
         qx = np.ascontiguousarray(
             np.column_stack(
                 [
-                    _body_variance(screen.acc_var[keep], r_bi, calibration, "accelerometer"),
-                    _body_variance(screen.gyro_var[keep], r_bi, calibration, "gyroscope"),
+                    body_variance(screen.acc_var[keep], r_bi, calibration, "accelerometer"),
+                    body_variance(screen.gyro_var[keep], r_bi, calibration, "gyroscope"),
                 ]
             )
         )

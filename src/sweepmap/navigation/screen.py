@@ -110,7 +110,7 @@ def _recurs(hits: NDArray[np.bool_], t: FloatArray) -> bool:
     return bool(th[-1] - th[0] >= CLIP_LONG_S)
 
 
-def _clipped(
+def clipped_components(
     values: FloatArray, t: FloatArray, min_count: int = CLIP_MIN_COUNT
 ) -> NDArray[np.bool_]:
     """(N, 3) bool: the samples of each component that sit at a clipping limit."""
@@ -279,7 +279,7 @@ def screen_imu(
     fs = 1.0 / float(np.median(np.diff(t)))
     min_run = max(5, math.ceil(stuck_s * fs))
     window = max(3, round(window_s * fs))
-    clip_acc, clip_gyro = _clipped(acc, t), _clipped(gyro, t)
+    clip_acc, clip_gyro = clipped_components(acc, t), clipped_components(gyro, t)
     masks = {
         "clipped": clip_acc.any(axis=1) | clip_gyro.any(axis=1),
         "stuck": _stuck(acc, min_run) | _stuck(gyro, min_run),
@@ -320,4 +320,11 @@ def screen_imu(
     )
 
 
-__all__ = ["CLIP_MIN_COUNT", "CLIP_REPAIR_MAX_S", "ImuScreen", "reconstruct_clipped", "screen_imu"]
+__all__ = [
+    "CLIP_MIN_COUNT",
+    "CLIP_REPAIR_MAX_S",
+    "ImuScreen",
+    "clipped_components",
+    "reconstruct_clipped",
+    "screen_imu",
+]

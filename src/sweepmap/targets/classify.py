@@ -67,6 +67,7 @@ __all__ = [
     "features_from_inversion",
     "features_from_tensors",
     "isotropic_fit_weights",
+    "isotropic_moments",
     "spectral_features",
     "wrap_phase",
 ]
@@ -247,6 +248,18 @@ def spectral_features(moment_main: ComplexArray, moment: ComplexArray) -> FloatA
     out[:, 0::2] = ratio
     out[:, 1::2] = phase
     return out
+
+
+def isotropic_moments(weights: FloatArray, moment_n: ComplexArray) -> ComplexArray:
+    """(F, N) complex, m^3: what a fixed-position isotropic fit reports of N tensors seen at F
+    frequencies, ``sum_ij W_ij M_ij`` (:func:`isotropic_fit_weights`).
+
+    Parameters
+    ----------
+    weights : (N, 3, 3) float -- the fit weights of each instance.
+    moment_n : (F, N, 3, 3) complex, m^3 -- the instances' tensors at each frequency.
+    """
+    return np.asarray(np.einsum("nij,fnij->fn", weights, moment_n))
 
 
 def features_from_tensors(
@@ -653,7 +666,7 @@ class ThreatClassifier:
             iso, ten = features_from_tensors(moment_n[0], principal[0], w)
             if carriers:
                 # what the fixed-position isotropic fits of the spectral stage report
-                m_iso = np.einsum("nij,fnij->fn", w, moment_n)
+                m_iso = isotropic_moments(w, moment_n)
                 spec = spectral_features(m_iso[0], m_iso[1:].T)
                 iso = np.concatenate([iso, spec], axis=1)
                 ten = np.concatenate([ten, spec], axis=1)

@@ -55,6 +55,7 @@ from sweepmap.targets.classify import (
     ThreatClassifier,
     _kernel_log_density,
     _shape_features,
+    isotropic_moments,
     spectral_features,
     wrap_phase,
 )
@@ -190,7 +191,7 @@ class TensorLikelihood:
                 w = classifier.fit_weights_[
                     rng.integers(len(classifier.fit_weights_), size=self.n_draws)
                 ]
-                m_iso = np.einsum("nij,fnij->fn", w, moment_n)
+                m_iso = isotropic_moments(w, moment_n)
                 spectra.append(spectral_features(m_iso[0], m_iso[1:].T))
         self.tensors_ = np.concatenate(tensors)
         self.item_ = np.concatenate(items)

@@ -352,7 +352,7 @@ def _dig_list(
         clf,
         np.asarray(cls.p_threat, float),
         np.asarray(cls.category, str),
-        spectra if clf.carriers_hz else None,
+        spectra,
     )
     material = np.full(n, "unknown", dtype=object)
     diameter = np.full(n, np.nan)
