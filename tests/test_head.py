@@ -121,6 +121,29 @@ def test_fields_match_magpylib(head: hd.DoubleDHead) -> None:
     )
 
 
+@pytest.mark.parametrize("n_points", [1, 15, 16, 17, 50, 503])
+def test_blocked_biot_savart_kernel_is_the_one_point_kernel_to_the_bit(n_points: int) -> None:
+    """GIVEN field points in whole blocks, part blocks and fewer than a block
+    WHEN the vectorised kernel (blocks of points) and the one-point kernel evaluate them
+    THEN they agree to the bit: every lane does the same operations in the same order, so the
+    simulator's and the golden replays' numbers do not depend on the kernel or the CPU."""
+    if not hd._HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    head = hd.build_head()
+    rng = np.random.default_rng(n_points)
+    pts = np.stack(
+        [rng.uniform(-0.3, 0.3, n_points), rng.uniform(-0.3, 0.3, n_points),
+         rng.uniform(-0.4, 0.05, n_points)]
+    )
+    v = np.ascontiguousarray(head.rx_vertices_b.T)
+    blocked = np.zeros((3, n_points))
+    one = np.zeros((3, n_points))
+    hd._bs_kernel(pts[0], pts[1], pts[2], v[0], v[1], v[2], blocked)
+    hd._bs_point_kernel(pts[0], pts[1], pts[2], v[0], v[1], v[2], one)
+    assert np.array_equal(blocked, one)
+    assert np.all(np.isfinite(blocked)) and np.abs(blocked).max() > 0
+
+
 def test_field_on_axis_of_circular_loop() -> None:
     a = 0.14
     z = np.array([-0.3, -0.1, -0.02, 0.0, 0.05, 0.2])
