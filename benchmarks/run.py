@@ -366,7 +366,9 @@ def bench_markers(seeds: int, duration_s: float) -> dict:
 
     # the machine is shared: the peer workload before and after (median quoted)
     peers = [_child(PEER_CODE)["seconds"]]
-    main = benchmark_markers(list(range(1, seeds + 1)), duration_s=duration_s, prior="navigation")
+    main = benchmark_markers(
+        list(range(1, seeds + 1)), duration_s=duration_s, prior="navigation", learned=True
+    )
     peers.append(_child(PEER_CODE)["seconds"])
     main["peer_median_s"] = statistics.median(peers)
     head = benchmark_markers(
@@ -414,6 +416,20 @@ def _markers_rows(m: dict) -> str:
             f"| peer workload before and after (20 SVDs 400x400, one core; median) | {peer:.2f} s; "
             f"detection per 10 min / peer = {a['detect_seconds_per_10min'] / peer:.2f} | reported |"
         )
+    if "learned" in m["main"]:
+        r = m["main"]["learned"]
+        lines.append(
+            f"| the same sessions, templates learned from their reference passes (what `sweepmap "
+            f"process` uses on this preset; they hold the detector's time-stamp latency, "
+            f"{1e3 * statistics.median(m['main']['simulated_latency_s']):.1f} ms simulated, "
+            f"fitted {1e3 * min(m['main']['learned_latency_s']):.1f}-"
+            f"{1e3 * max(m['main']['learned_latency_s']):.1f} ms, which the physics templates "
+            f"cannot know) | recall {r['recall'] * 100:.1f} %, "
+            f"identification {r['identification'] * 100:.1f} %, false {r['false_per_10min']:.1f} "
+            f"per 10 min, along RMSE {_mm(r['along_rmse_m'])} (bias {_mm(r['along_bias_m'])}), "
+            f"CRB {_mm(r['crb_along_m'])}, RMSE/CRB {r['rmse_over_crb']:.2f}, speed "
+            f"{r['speed_rms_rel'] * 100:.1f} % | item 2 |"
+        )
     for kind in ("physics", "learned"):
         if kind in h:
             r = h[kind]
@@ -423,6 +439,21 @@ def _markers_rows(m: dict) -> str:
                 f"RMSE/CRB {r['rmse_over_crb']:.2f}, speed {r['speed_rms_rel'] * 100:.1f} % | item 2 on the learned templates |"
             )
     return "\n".join(lines)
+
+
+def markers_section(mk: dict) -> str:
+    """The ``## Markers (issue 5)`` section from :func:`bench_markers`' figures."""
+    return f"""## Markers (issue 5)
+
+How: `sweepmap.markers.evaluate.benchmark_markers` simulates `pinpoint` sessions (targets and
+soil), runs the pipeline's unaided navigation as the motion prior and `detect_markers`, and
+matches the fixes to `truth/marker_passes` (in range: height <= 105 mm, |lateral| <= 90 mm;
+a fix matches within 0.1 s). Physics templates unless stated.
+
+| figure | value | goal |
+|---|---|---|
+{_markers_rows(mk)}
+"""
 
 
 def _navigation_rows(n: dict) -> str:
@@ -455,6 +486,23 @@ def _navigation_rows(n: dict) -> str:
         f"| fault: 10 s without fixes, smoothed / filtered | within 3 sigma {f['gap_smoothed_fraction_within_3sigma'] * 100:.0f} % / {f['gap_filtered_fraction_within_3sigma'] * 100:.0f} % (max abs z {f['gap_smoothed_max_abs_z']:.1f} / {f['gap_filtered_max_abs_z']:.1f}); filtered sd {_mm(f['gap_filtered_sd_before_m'])} -> {_mm(f['gap_filtered_max_sd_m'])} | graceful |"
     )
     return "\n".join(lines)
+
+
+def navigation_section(nav: dict) -> str:
+    """The ``## Navigation (issue 4)`` section from :func:`bench_navigation`'s figures."""
+    return f"""## Navigation (issue 4)
+
+How: `benchmarks/side_by_side.py` simulates `pinpoint` sessions of the calibrated device
+(`calibration` preset, same `device_seed`), runs `sweepmap.pipeline.markers_and_navigation`
+(the real marker stage in the loop) and pyins (`python-ins` 1.0.1, its feedback filter) on the
+same calibrated IMU samples with the same fixes and noise figures; errors of the coil centre
+after the 5 s static. `benchmarks/navigation_bench.py` gives the filter's own figures with
+fixes made from truth with realistic noise, area-scan, free-inertial drift, cost and faults.
+
+| figure | value | goal |
+|---|---|---|
+{_navigation_rows(nav)}
+"""
 
 
 #: the sections of the later issues: (module in benchmarks/, figures function, section function)
@@ -507,14 +555,32 @@ def main() -> None:
     parser.add_argument("--marker-duration", type=float, default=120.0)
     parser.add_argument(
         "--only",
-        choices=[m for m, *_ in SECTIONS],
-        help="measure one later section and splice it into --out (the rest is kept)",
+        choices=["markers", "navigation", "targets", *(m for m, *_ in SECTIONS)],
+        help="measure one later section (or the markers, the navigation or the targets) and "
+        "splice it into --out (the rest is kept)",
     )
     args = parser.parse_args()
     if args.only:
         path = Path(args.out)
         text = path.read_text() if path.exists() else "# Benchmarks\n"
-        for _, section in new_sections(args.only):
+        if args.only == "markers":
+            mk = bench_markers(args.mc_seeds, args.marker_duration)
+            print(json.dumps(mk, indent=2, default=float), flush=True)
+            sections = [("markers (issue 5)", markers_section(mk))]
+        elif args.only == "navigation":
+            nav = bench_navigation(args.mc_seeds)
+            print(json.dumps(nav, indent=2, default=float)[:4000], flush=True)
+            sections = [("navigation (issue 4)", navigation_section(nav))]
+        elif args.only == "targets":
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            from targets_bench import targets_figures, targets_section
+
+            tgt = targets_figures()
+            print(json.dumps(tgt, indent=2, default=float)[:4000], flush=True)
+            sections = [("targets (issue 6)", targets_section(tgt))]
+        else:
+            sections = new_sections(args.only)
+        for _, section in sections:
             text = splice_section(text, section)
         path.write_text(text)
         print(f"wrote {args.out} (section {args.only})")
@@ -583,29 +649,8 @@ around the call (scenario loading and Python start-up excluded; writing the file
 
 How (simulated consistency): `benchmarks/run.py bench_consistency`. Each seed simulates the `calibration` preset (one device, `device_seed` 1; a new turn-on bias, in-run drift and noise per seed) and runs `calibrate_session` (LM). The accelerometer's uncertainties are propagated from a noise model of the pose averages: white noise (sd over root of count) and the in-run bias drift as a Gauss-Markov process correlated between poses (docs/calibration.md "Uncertainties"). Its figures come once per device from the `imu-static` recording through `calibrate_session(noise_static=...)`, then are given to every seed as `noise=`. The truth is the drawn turn-on bias, scale and misalignment, so the drift's session mean is an error the offsets' sd must hold.
 
-## Markers (issue 5)
-
-How: `sweepmap.markers.evaluate.benchmark_markers` simulates `pinpoint` sessions (targets and
-soil), runs the pipeline's unaided navigation as the motion prior and `detect_markers`, and
-matches the fixes to `truth/marker_passes` (in range: height <= 105 mm, |lateral| <= 90 mm;
-a fix matches within 0.1 s). Physics templates unless stated.
-
-| figure | value | goal |
-|---|---|---|
-{_markers_rows(mk)}
-
-## Navigation (issue 4)
-
-How: `benchmarks/side_by_side.py` simulates `pinpoint` sessions of the calibrated device
-(`calibration` preset, same `device_seed`), runs `sweepmap.pipeline.markers_and_navigation`
-(the real marker stage in the loop) and pyins (`python-ins` 1.0.1, its feedback filter) on the
-same calibrated IMU samples with the same fixes and noise figures; errors of the coil centre
-after the 5 s static. `benchmarks/navigation_bench.py` gives the filter's own figures with
-fixes made from truth with realistic noise, area-scan, free-inertial drift, cost and faults.
-
-| figure | value | goal |
-|---|---|---|
-{_navigation_rows(nav)}
+{markers_section(mk)}
+{navigation_section(nav)}
 """
     text += "\n" + targets_section(tgt)
     for title, section in new_sections():

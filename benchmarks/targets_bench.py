@@ -472,10 +472,12 @@ def targets_section(f: dict) -> str:
         f"{c['classifier']['clutter_threshold']:.4f}, recall {c['classifier']['recall']:.5f} "
         f"(CP95 {c['classifier']['recall_ci95'][0]:.5f}-{c['classifier']['recall_ci95'][1]:.5f}"
         f"), clutter rejection {c['classifier']['clutter_rejection'] * 100:.1f} % | >= 99.9 % |",
-        f"| 5. 10-minute pinpoint session (20 targets, {sp['runs'][0]['n_samples']} detector "
-        f"samples), one core, median of {len(sp['runs'])}: gridding + finding + inversion + "
-        f"discrimination | **{sp['grid_plus_inversion_s']:.2f} s** (grid "
-        f"{sp['grid_s']:.2f} s, targets {sp['targets_s']:.2f} s; {sp['n_targets']} targets); "
+        f"| 5. 10-minute pinpoint session ({sp['runs'][0]['n_samples']} detector samples; 20 "
+        f"buried items in the preset's 0.30 x 0.16 m patch, which the finder resolves into "
+        f"{sp['n_targets']} fitted targets per run), one core, median of {len(sp['runs'])}: "
+        f"gridding + finding + inversion + discrimination | **{sp['grid_plus_inversion_s']:.2f} "
+        f"s** (slowest run {max(r['grid_s'] + r['targets_s'] for r in sp['runs']):.2f} s; grid "
+        f"{sp['grid_s']:.2f} s, targets {sp['targets_s']:.2f} s); "
         f"georeferencing {sp['georef_s']:.2f} s, ground balance {sp['ground_s']:.2f} s | <= 5 s |",
         "",
         *_cwa_lines(f.get("cwa")),

@@ -40,6 +40,7 @@ from scipy.optimize import least_squares
 from scipy.signal import fftconvolve
 
 from sweepmap.markers import kernel, model
+from sweepmap.markers.latency import LatencyEstimate
 from sweepmap.markers.templates import PhysicsTemplates, TemplateBank
 from sweepmap.types import MarkerFixes, MarkerSpec, NavTrajectory, Session
 
@@ -100,6 +101,16 @@ class MarkerConfig:
         window's constant velocity error is a model, the prior's velocity varies inside it).
         With 3 % the navigation's marker speed is weighted by its measured error (pinpoint
         seeds 1-10: horizontal RMSE 17.0 -> 15.6 mm, NEES in band filtered 87 -> 91 %).
+    estimate_latency : bool
+        Motion-prior path: estimate the detector's time-stamp latency left in the fixes from
+        the survey (:func:`sweepmap.markers.latency.residual_latency`) and subtract it from
+        their times.
+    latency_knot_s : float, s
+        Knot spacing of the prior's drift in that estimate.
+    latency_prior_sd_s, learned_latency_prior_sd_s : float, s
+        Prior sd of that latency with physics templates (which know none: detectors' ADC
+        and demodulation filters delay by a few to some tens of ms) and with templates
+        learned from reference passes (which fitted the lab stand's, to about 1 ms).
     motion_max_dv_sigmas : float
         Motion-prior path: largest fitted along-track velocity error ``|dv_along|`` of an
         accepted fit, in units of its prior ``dv_sd_m_s``. A fit that needs the prior's speed
@@ -153,6 +164,10 @@ class MarkerConfig:
     sd_across_floor_m: float = 0.002
     motion_amplitude_floor_v: float = 0.15
     motion_noise_floor_factor: float = 8.0
+    estimate_latency: bool = True
+    latency_knot_s: float = 10.0
+    latency_prior_sd_s: float = 0.02
+    learned_latency_prior_sd_s: float = 0.001
 
 
 @dataclass(frozen=True)
@@ -211,6 +226,9 @@ class MarkerDetection:
     amplitude_floor_v : float, V -- the floor applied.
     n_candidates : int -- matched-filter candidates.
     bank : TemplateBank -- the templates used.
+    latency : LatencyEstimate or None -- the time-stamp latency estimated from the survey and
+        already subtracted from the fixes' and detections' times (motion-prior path; the
+        bank's own ``latency_s`` comes on top of it).
     """
 
     fixes: MarkerFixes
@@ -219,6 +237,7 @@ class MarkerDetection:
     amplitude_floor_v: float
     n_candidates: int
     bank: TemplateBank = field(repr=False)
+    latency: LatencyEstimate | None = None
 
     @property
     def rejected(self) -> tuple[Detection, ...]:

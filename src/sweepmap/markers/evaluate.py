@@ -138,6 +138,7 @@ def benchmark_markers(
     head_diameter_m: float | None = None,
     config: MarkerConfig | None = None,
     prior: str | None = None,
+    learned: bool = False,
 ) -> dict[str, Any]:
     """Simulate, detect and score; the acceptance figures of docs/markers.md.
 
@@ -156,6 +157,11 @@ def benchmark_markers(
         (truth with unaided-navigation errors) or the unaided navigation
         (``sweepmap.navigation.navigate`` with a calibration from the calibration preset;
         its smoothed trajectory). ``prior_drift`` of each session is reported.
+    learned : bool
+        Also score templates learned from the session's reference passes on the nominal head
+        (always scored with ``head_diameter_m``). They are what ``sweepmap process`` uses when
+        every marker has a reference pass; unlike the physics templates they hold the
+        detector's time-stamp latency, which session.toml does not state.
 
     Returns
     -------
@@ -185,7 +191,7 @@ def benchmark_markers(
         if phys_bank is None:
             phys_bank = PhysicsTemplates().fit(session.config.head, session.markers).bank_
         banks = {"physics": phys_bank}
-        if head_diameter_m is not None:
+        if head_diameter_m is not None or learned:
             banks["learned"] = (
                 LearnedTemplates().fit(session.references, session.markers, nominal).bank_
             )
@@ -209,6 +215,8 @@ def benchmark_markers(
             rows[name].append(score(session, res))
             if name == "learned":
                 out["learned_diameter_m"] = bank.info.get("diameter_m")
+                out.setdefault("learned_latency_s", []).append(bank.latency_s)
+        out.setdefault("simulated_latency_s", []).append(sc.detector.latency_s)
     for name, r in rows.items():
         if r:
             out[name] = _summary(r, secs[name])

@@ -29,7 +29,7 @@ import bisect
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from sweepmap import rotations
 from sweepmap.markers import kernel
 from sweepmap.markers.geometry import consistent, fixes_on_sweep_lines
+from sweepmap.markers.latency import LatencyEstimate, residual_latency
 from sweepmap.types import MarkerFixes, MarkerSpec, NavTrajectory, Session
 
 if TYPE_CHECKING:
@@ -633,6 +634,11 @@ def _detect_once(
         )
     acc = [d for d in dets if d.accepted]
     keep = _dedupe(acc, cfg.min_separation_m)
+    latency = None
+    if cfg.estimate_latency and keep:
+        latency = _survey_latency(keep, markers, bank, cfg)
+        dets = [_shifted(d, latency.latency_s) for d in dets]
+        keep = _dedupe([d for d in dets if d.accepted], cfg.min_separation_m)
     fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
     # each imprint pins the coil centre to a line along the head's x axis (geometry.py)
     fixes = fixes_on_sweep_lines(fixes, motion, tuple(markers.values()))
@@ -647,7 +653,36 @@ def _detect_once(
         amplitude_floor_v=floor,
         n_candidates=len(cands),
         bank=bank,
+        latency=latency,
     )
+
+
+def _survey_latency(
+    keep: list[Any], markers: dict[str, MarkerSpec], bank: TemplateBank, cfg: MarkerConfig
+) -> LatencyEstimate:
+    """The latency left in the accepted detections (:mod:`sweepmap.markers.latency`)."""
+    tc = np.array([d.params[0] for d in keep])
+    offset = np.array(
+        [d.motion.theta[0] + d.motion.theta[2] * (d.params[0] - d.mf_time) for d in keep]
+    )
+    prior_sd = (
+        cfg.learned_latency_prior_sd_s if bank.source == "learned" else cfg.latency_prior_sd_s
+    )
+    return residual_latency(
+        tc,
+        np.array([d.params[1] for d in keep]),
+        offset,
+        np.array([markers[d.marker_id].axis for d in keep]),
+        knot_s=cfg.latency_knot_s,
+        prior_sd_s=prior_sd,
+    )
+
+
+def _shifted(d: Any, tau: float) -> Any:
+    """A detection with its times ``tau`` earlier (a time-stamp latency removed)."""
+    params = d.params.copy()
+    params[0] -= tau
+    return replace(d, params=params, mf_time=d.mf_time - tau, window=d.window - tau)
 
 
 def _dedupe(acc: list[Any], min_separation_m: float) -> list[Any]:
