@@ -792,3 +792,16 @@ def test_scenario_carriers_are_read_as_documented(tmp_path: Path) -> None:
     assert sc.detector.carriers_hz == (1021.0, 4085.0)
     with pytest.raises(ScenarioError, match="carriers_hz"):
         load_scenario(_write(tmp_path, "[detector]\ncarriers_hz = [-5.0]\n"))
+
+
+@pytest.mark.parametrize("base", ["1" + "0" * 400, "x" * 300 + ".toml"])
+def test_a_base_name_too_long_for_the_file_system_is_a_clear_error(
+    tmp_path: Path, base: str
+) -> None:
+    # GIVEN a scenario whose base is a name no file system accepts (found by hypothesis in
+    # test_simulate_damaged_scenarios: OSError 36 escaped from Path.exists)
+    path = tmp_path / "s.toml"
+    path.write_text(tomli_w.dumps({"base": base, "duration_s": 0.3}))
+    # WHEN it is loaded THEN the error says that it is neither a file nor a preset
+    with pytest.raises(ScenarioError, match="presets"):
+        load_scenario(path)

@@ -171,10 +171,19 @@ def preset_names() -> list[str]:
     )
 
 
+def _exists(path: Path, *, file: bool = False) -> bool:
+    """``path.exists()`` (``is_file()`` with ``file``), false for a name the file system
+    refuses (too long, for one)."""
+    try:
+        return path.is_file() if file else path.exists()
+    except OSError:
+        return False
+
+
 def _load_toml(source: str | Path) -> tuple[dict[str, Any], str]:
     path = Path(source)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
+    if path.suffix == ".toml" or _exists(path):
+        if not _exists(path, file=True):
             raise ScenarioError(
                 f"{path}: no such scenario file (presets: {', '.join(preset_names())})"
             )
