@@ -333,6 +333,8 @@ def test_multitone_recording_damaged(
         (lambda h: h.update(adc={"bits": 2000, "full_scale_v": 1.0}), "adc_bits"),
         (lambda h: h.update(sample_rate_hz=10**400), "sample_rate_hz"),
         (lambda h: h.update(sample_rate_hz=float("nan")), "sample_rate_hz"),
+        # a denormal rate (found by hypothesis): every time computed from it overflowed
+        (lambda h: h.update(sample_rate_hz=5e-324), "sample_rate_hz"),
         (lambda h: h["waveform"].update(params=[1, 2]), "params"),
         (lambda h: h["waveform"].update(kind=["sinc"]), "kind"),
         (lambda h: h.update(air_reference=5), "air_reference"),

@@ -32,6 +32,8 @@ FloatArray = NDArray[np.float64]
 
 #: Format tag stored in the metadata.
 FORMAT: Final = "sweepmap-multitone/1"
+#: Lowest sample rate a recording may state [Hz] (the carriers are 0.5-10 kHz).
+MIN_SAMPLE_RATE_HZ: Final = 1.0
 #: Parquet key-value metadata key holding the JSON header.
 METADATA_KEY: Final = b"sweepmap.multitone"
 COLUMNS: Final = ("time", "tx", "rx")
@@ -234,6 +236,12 @@ def read_recording(path: str | Path) -> Recording:
     fs, bits, full_scale = kwargs["sample_rate_hz"], kwargs["adc_bits"], kwargs["adc_full_scale_v"]
     if not (fs > 0 and full_scale > 0):
         raise RecordingError(f"{path}: sample_rate_hz and adc full_scale_v must be positive")
+    if not (math.isfinite(fs) and fs >= MIN_SAMPLE_RATE_HZ):
+        # a denormal rate overflows every time computed from it
+        raise RecordingError(
+            f"{path}: sample_rate_hz {fs!r} is not a finite rate of at least "
+            f"{MIN_SAMPLE_RATE_HZ:g} Hz"
+        )
     lsb = 2.0 * full_scale / 2.0**bits
     if not (lsb > 0 and math.isfinite(lsb)):
         raise RecordingError(f"{path}: the ADC scale 2 full_scale / 2^bits = {lsb!r} V is unusable")
