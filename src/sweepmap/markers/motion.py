@@ -637,8 +637,9 @@ def _detect_once(
     latency = None
     if cfg.estimate_latency and keep:
         latency = _survey_latency(keep, markers, bank, cfg)
+        # one shift for all: the duplicates' choice, made on time differences, stands
         dets = [_shifted(d, latency.latency_s) for d in dets]
-        keep = _dedupe([d for d in dets if d.accepted], cfg.min_separation_m)
+        keep = [_shifted(d, latency.latency_s) for d in keep]
     fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
     # each imprint pins the coil centre to a line along the head's x axis (geometry.py)
     fixes = fixes_on_sweep_lines(fixes, motion, tuple(markers.values()))
