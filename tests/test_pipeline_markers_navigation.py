@@ -109,7 +109,8 @@ def test_process_writes_marker_fixes_and_trajectory_with_the_contract_columns(
 
 def test_detection_plots_draw_the_fit_that_was_accepted(session, calibration):
     """The report's detection plot shows the motion-prior fit itself: the drawn curve follows
-    the plotted samples to within a few noise sigmas (re and im)."""
+    the plotted samples to within a few noise sigmas (re and im), and the samples sit in the
+    transit's time base (their time stamps less both latencies removed from the transit)."""
     import matplotlib.pyplot as plt
 
     from sweepmap.markers import plot_detection
@@ -123,6 +124,11 @@ def test_detection_plots_draw_the_fit_that_was_accepted(session, calibration):
         data_re, data_im, fit_re, fit_im = (np.asarray(ln.get_ydata()) for ln in lines[:4])
         resid = np.concatenate([data_re - fit_re, data_im - fit_im])
         assert np.sqrt(np.mean(resid**2)) < 4.0 * det.noise_v
+        assert det.latency is not None and abs(det.latency.latency_s) > 0.0
+        latency = det.bank.latency_s + det.latency.latency_s
+        t_plot = np.asarray(lines[0].get_xdata()) + d.params[0]
+        stamps = session.detector.time[d.motion.index]
+        assert np.allclose(t_plot, stamps - latency, rtol=0.0, atol=1e-9)
         plt.close(fig)
 
 

@@ -73,7 +73,7 @@ def plot_detection(
     """
     assert session.detector is not None
     if detection.motion is not None:
-        return _plot_motion_detection(session, detection, path)
+        return _plot_motion_detection(session, result, detection, path)
     bank = result.bank
     mk = next(m for m in session.markers if m.id == detection.marker_id)
     t = session.detector.time - bank.latency_s
@@ -94,14 +94,19 @@ def plot_detection(
 
 
 def _plot_motion_detection(
-    session: Session, detection: Detection, path: Path | str | None
+    session: Session, result: MarkerDetection, detection: Detection, path: Path | str | None
 ) -> Figure:
     """A motion-prior detection: the signal over the fitted window and the fitted imprint
     plus the window's quadratic complex baseline (the fit projects it out; here it is
-    re-estimated by least squares from signal minus imprint, for display)."""
+    re-estimated by least squares from signal minus imprint, for display).
+
+    The samples are drawn in the transit's time base: the detector's time stamps less the
+    templates' latency and the latency estimated from the survey, both of which the transit
+    time ``params[0]`` has had removed."""
     assert session.detector is not None and detection.motion is not None
     fit = detection.motion
-    t = session.detector.time[fit.index]
+    latency = result.bank.latency_s + (result.latency.latency_s if result.latency else 0.0)
+    t = session.detector.time[fit.index] - latency
     z = session.detector.signal[fit.index]
     tau = t - float(detection.params[0])
     basis = np.vander(tau, 3)
