@@ -96,16 +96,18 @@ class MarkerConfig:
         false fixes unchanged (1.0 per 10 min); 0.15 and 0.2 m gave the same recall.
     motion_min_margin : float, sigma^2
         Motion-prior path: the residual of the runner-up marker hypothesis must exceed the
-        winner's by this much (twice the log likelihood ratio; 15 is a ratio of about 1800).
-        Set with converged fits of both hypotheses on 12 sessions of 120 s (pinpoint seeds
-        101-112, unaided prior; not the benchmark's seeds). Of the candidates that passed
-        every other test, 1635 were right identities with either kind of templates and one
-        was wrong (learned templates), with a margin of 0.1; 809 of the 810 in-range passes
-        had a margin of 15 or more, 802 had 25. The 52 candidates that matched no marker pass
-        (left to the deduplication and the consistency check) had margins from below 5 to
-        420: the margin hardly tells them apart (36 of them >= 15, 22 >= 25). Before the
-        motion fit's active set (kernel.py) the runner-up often stopped unconverged at a
-        bound, and the margin was 25.
+        winner's by this much, divided by ``max(1, chi2)`` of the winner (twice the log
+        likelihood ratio in units of the fit's own residual scatter; 15 is a ratio of about
+        1800). Set with converged fits of both hypotheses on 12 sessions of 120 s (pinpoint
+        seeds 101-112, unaided prior, physics templates; not the benchmark's seeds). Of the
+        candidates that passed every other test, 1635 were right identities and none wrong
+        (with learned templates one, at a margin of 0.1). 809 of the 810 in-range passes
+        passed at 15, 802 at 25. The 52 candidates that matched no marker pass (reduced
+        chi-square 1.3-2.9, against 0.6-1.3 for right identities) passed the raw margin 36
+        times at 15 and 22 at 25, the scaled one 14 times at 15. One such on pinpoint seed 19,
+        at the session's first pass (chi2 2.6, margin 18.7), had pulled the navigation 0.3 m
+        off (docs/markers.md). Before the motion fit's active set (kernel.py) the runner-up
+        often stopped unconverged at a bound, and the raw margin was 25.
     motion_speed_sd_floor_rel : float
         Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd.
         Measured on 10 pinpoint sessions of 120 s (719 in-range fixes): speed error 3.8 % RMS,
