@@ -43,8 +43,14 @@ SURVEYS = [n for n in SCENARIOS if load_scenario(replay.scenario_path(n)).kind =
 
 
 def _with(table: Any, column: str, row: int, value: object) -> Any:
-    """A copy of ``table`` with one cell changed."""
+    """A copy of ``table`` with one cell changed.
+
+    Text columns are fixed-width numpy strings: writing a longer value into one would
+    truncate it ('cannot-decide' is 13 characters, 'likely-clutter' 14), so the changed
+    column is widened to hold the new value first."""
     columns = {k: v.copy() for k, v in table.columns.items()}
+    if columns[column].dtype.kind == "U":
+        columns[column] = columns[column].astype(np.result_type(columns[column], np.array([value])))
     columns[column][row] = value
     return Table(columns)
 

@@ -86,26 +86,42 @@ def test_physics_template_fixes_lose_the_simulated_detector_latency() -> None:
     prior = truth_navigation(ses, sc)
     mp = ses.truth.marker_passes
 
-    def along_errors(estimate: bool) -> tuple[np.ndarray, object]:
+    def along_errors(estimate: bool) -> tuple[np.ndarray, np.ndarray, object]:
         res = detect_markers(
             ses, templates=bank, motion=prior, config=MarkerConfig(estimate_latency=estimate)
         )
         fx = res.fixes
-        err = []
+        err, speed = [], []
         for k in range(len(mp.time)):
             j = int(np.argmin(np.abs(fx.time - mp.time[k])))
             if abs(fx.time[j] - mp.time[k]) < 0.1:
                 err.append((fx.time[j] - mp.time[k]) * mp.speed[k])
-        return np.asarray(err), res.latency
+                speed.append(mp.speed[k])
+        return np.asarray(err), np.asarray(speed), res.latency
 
-    before, _ = along_errors(False)
-    after, est = along_errors(True)
+    def time_offset(err: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
+        """The fixes' common time offset: a latency tau moves every fix by speed * tau along
+        its track, so tau is the least-squares slope of the along errors on the speed, with
+        its sd from the residual scatter."""
+        tau = float(np.sum(speed * err) / np.sum(speed**2))
+        resid = err - speed * tau
+        return tau, float(np.sqrt(np.sum(resid**2) / (len(err) - 1) / np.sum(speed**2)))
+
+    before, speed_before, _ = along_errors(False)
+    after, speed_after, est = along_errors(True)
     # WHEN the latency is estimated from the fixes
     assert est is not None
     # THEN it is the simulated one within 3 of its sd (sd under 1.5 ms) ...
     assert abs(est.latency_s - sc.detector.latency_s) < 3.0 * est.sd_s, est
     assert est.sd_s < 1.5e-3
-    # ... and the transits' along-track errors shrink (measured 7.73 -> 6.81 mm RMS on
-    # 113 passes; the latency 4.11 +- 0.54 ms)
     assert len(after) >= 80 and len(after) == len(before)
-    assert np.sqrt(np.mean(after**2)) < 0.9 * np.sqrt(np.mean(before**2))
+    # ... the uncorrected transits carry the simulated latency as a time offset, and the
+    # corrected ones none (measured 3.32 +- 0.60 -> -0.69 +- 0.60 ms on 125 passes, the
+    # estimate 4.01 +- 0.54 ms); a 0.6 ms sd tells 4 ms from zero at 6 sigma
+    tau, sd = time_offset(before, speed_before)
+    assert abs(tau - sc.detector.latency_s) < 3.0 * sd and sd < 1e-3, (tau, sd)
+    tau, sd = time_offset(after, speed_after)
+    assert abs(tau) < 3.0 * sd and sd < 1e-3, (tau, sd)
+    # ... and the along-track errors shrink by the bias removed: measured 8.07 -> 7.26 mm RMS,
+    # where removing a 3.3 ms offset at these speeds takes sqrt(8.07^2 - 7.26^2) = 3.5 mm
+    assert np.sqrt(np.mean(after**2)) < np.sqrt(np.mean(before**2))

@@ -125,6 +125,82 @@ def test_identification_ignores_the_priors_absolute_position(
     assert np.allclose(a.time, b.time, atol=2e-3)
 
 
+def _refinement_gains(inputs: tuple[Any, ...], out: tuple[Any, ...]) -> np.ndarray:
+    """For every fit of a batch that ended with a parameter at a bound: how much scipy's
+    bounded least squares (trf) lowers its cost [sigma^2] when started from it."""
+    from scipy.optimize import least_squares
+
+    from sweepmap.markers import kernel
+
+    (win_ptr, tau, z, rot, pos0, _act, disc_ptr, offsets, ca, cd, origin, step, prod, scale,
+     order, sigma, theta0, pmean, pw, lo, hi, _it) = inputs
+    theta = out[0]
+    gains = []
+    for w in range(len(win_ptr) - 1):
+        a, e = int(win_ptr[w]), int(win_ptr[w + 1])
+        n = e - a
+        q = np.empty((n, order + 1))
+        kernel._baseline_basis_into(tau[a:e], order, q)
+        for j in range(pos0.shape[0]):
+            d0, d1 = int(disc_ptr[j]), int(disc_ptr[j + 1])
+            p0 = np.ascontiguousarray(pos0[j, a:e])
+            for s in range(theta0.shape[2]):
+                th, lo_, hi_ = theta[w, j, s], lo[w, j, s], hi[w, j, s]
+                if not np.all(np.isfinite(th)) or not np.any((th <= lo_) | (th >= hi_)):
+                    continue
+                bufs = (np.empty((n, 3)), np.empty(n, complex), np.empty((n, 3), complex),
+                        np.empty(n, complex))
+                cols = np.empty((n, 7), complex)
+                args = (tau[a:e], z[a:e], p0, rot[a:e], offsets[d0:d1], ca[d0:d1], cd[d0:d1],
+                        origin, step, prod, scale, q, sigma, pmean, pw)
+
+                def res(x: np.ndarray, args: Any = args, bufs: Any = bufs) -> np.ndarray:
+                    kernel._model_and_cost(x, *args, *bufs)
+                    return np.concatenate([bufs[3].real, bufs[3].imag, pw * (x - pmean)])
+
+                def jac(x: np.ndarray, args: Any = args, bufs: Any = bufs,
+                        cols: Any = cols, q: Any = q) -> np.ndarray:
+                    kernel._model_and_cost(x, *args, *bufs)
+                    kernel._jacobian(x, args[0], bufs[1], bufs[2], q, sigma, cols)
+                    return np.vstack([cols.real, cols.imag, np.diag(pw)])
+
+                c0 = float(np.sum(res(th) ** 2))
+                fit = least_squares(res, th, jac=jac, bounds=(lo_, hi_), method="trf",
+                                    x_scale="jac")
+                gains.append(c0 - 2.0 * fit.cost)
+    return np.asarray(gains)
+
+
+def test_a_fit_held_at_a_bound_is_converged_as_bounded_least_squares_finds_it(
+    pinpoint_40s: Session, learned_bank: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The motion fit's active set (kernel._lm): a parameter at a bound whose gradient points
+    out of the box is held. Clipping the whole step instead had left the fits at a bound
+    creeping along it until max_iter: started from their solutions, scipy's bounded least
+    squares then still gained a median ~1 sigma^2, and over 1 sigma^2 on about half of them
+    (pinpoint seed 1, 120 s; docs/markers.md)."""
+    from sweepmap.markers import kernel
+
+    # GIVEN every motion fit of a session with its inputs (a wrapper on the batch)
+    seen: list[tuple[Any, Any]] = []
+    batch = kernel.motion_fit_batch
+
+    def spy(inputs: Any) -> Any:
+        out = batch(inputs)
+        seen.append((inputs, out))
+        return out
+
+    monkeypatch.setattr(kernel, "motion_fit_batch", spy)
+    detect_markers(pinpoint_40s, templates=learned_bank, motion=truth_noisy_prior(pinpoint_40s, 11))
+    # WHEN scipy's bounded least squares restarts from each fit that ended at a bound
+    gains = np.concatenate([_refinement_gains(i, o) for i, o in seen])
+    # THEN there are such fits (wrong hypotheses, target windows), and nearly all of them are
+    # already at their constrained minimum: the trilinear grid's kinks leave ~1e-3 sigma^2
+    assert gains.size >= 20
+    assert float(np.median(gains)) < 0.05
+    assert float(np.mean(gains > 1.0)) < 0.2
+
+
 def test_range_height_follows_the_coil_height(pinpoint_40s: Session) -> None:
     # GIVEN a prior whose upward coordinate is 0.1 m off (the unaided navigation's height)
     from sweepmap.markers.motion import range_height

@@ -139,7 +139,9 @@ def test_a_session_without_a_magnetometer_finds_its_heading_from_the_markers(cal
     from it and is good to centimetres, every stage runs without a numpy RuntimeWarning (the
     ground balance's outlier clipping once took every sample and took the median of
     nothing), run.json says how the heading was found, and the trajectory's sd covers its
-    error (docs/markers.md, 'Limits of the inputs')."""
+    error (docs/markers.md, 'Limits of the inputs'): the markers run a second time on the
+    aided navigation's yaw, since fix lines drawn in the searched heading (good to a few
+    degrees) had put 15 % of epochs outside 3 sigma."""
     import warnings
 
     sc = load_scenario("pinpoint", seed=3, duration_s=40.0)
@@ -194,3 +196,25 @@ def test_turning_a_trajectory_about_its_start_keeps_its_shape() -> None:
     np.testing.assert_allclose(r1, r0, atol=1e-12)
     np.testing.assert_allclose(np.angle(np.exp(1j * (y1 - y0 - psi))), 0.0, atol=1e-12)
     assert np.all(out.quat_nb[:, 0] >= 0.0)
+
+
+def test_a_poorly_fitting_candidate_at_the_first_pass_gives_no_fix(calibration):
+    """GIVEN pinpoint seed 19, whose first passes run at 135-140 mm (above the identification
+    range) and where a candidate 0.3 s before the first pass fitted M1 with a reduced
+    chi-square of 2.6 and a raw margin of 18.7 sigma^2 over M2, WHEN markers and navigation
+    run, THEN the margin, taken in units of the fit's own scatter (18.7 / 2.6 = 7 < 15),
+    rejects it: every fix lies within 0.1 s of a truth pass of the marker it names, and the
+    navigation, which had been pulled 0.3 m (RMS) off by that one fix, stays within 0.1 m."""
+    session = simulate(replace(load_scenario("pinpoint"), seed=19))
+    det, _, nav = markers_and_navigation(session, calibration)
+    assert det is not None and session.truth is not None
+    passes = session.truth.marker_passes
+    assert passes is not None
+    fx = det.fixes
+    assert len(fx) >= 30
+    for t, mid in zip(fx.time, fx.marker_id, strict=True):
+        k = int(np.argmin(np.abs(passes.time - t)))
+        assert abs(passes.time[k] - t) < 0.1 and passes.marker_id[k] == mid
+    best, tr = nav.best, session.truth.trajectory
+    truth = np.column_stack([np.interp(best.time, tr.time, tr.position_n[:, k]) for k in (0, 1)])
+    assert float(np.max(np.hypot(*(best.position_n[:, :2] - truth).T))) < 0.1

@@ -278,6 +278,7 @@ def markers_and_navigation(
     # lever arm make the linearised filter believe it learns the heading (sd 0.08 rad within
     # seconds on pinpoint seed 3, 87 deg off), a known EKF inconsistency along an
     # unobservable direction
+    searched = False
     if not prior.heading_referenced:
         det, heading = _search_heading(
             session,
@@ -292,6 +293,7 @@ def markers_and_navigation(
                 initial_heading=heading,
                 initial_heading_sd=HEADING_SEARCH_SD,
             )
+            searched = True
     else:
         det = detect_markers(
             session,
@@ -307,6 +309,27 @@ def markers_and_navigation(
         config=nav_config,
         progress=lambda s, f: say(f"navigation: {s}", (2 + f) / 3),
     )
+    if searched:
+        # the searched heading is good to its fine step only, and each fix's precise line
+        # runs along the head's x axis in the motion's yaw: a few degrees off, the lines
+        # pull the navigation a centimetre off with millimetre sds (pinpoint seed 3, no
+        # magnetometer: fix chi-square 17 per fix, 85 % of epochs within 3 sigma). The aided
+        # navigation's yaw is pinned by the fixes, so the markers run again on it (chi-square
+        # 1.5, 100 %, horizontal RMSE 17 -> 14 mm).
+        det = detect_markers(
+            session,
+            templates=templates,
+            config=marker_config,
+            motion=nav.best,
+            progress=lambda s, f: say(f"markers on the aided heading: {s}", 1.0),
+        )
+        nav = navigate(
+            session,
+            det.fixes,
+            calibration=calibration,
+            config=nav_config,
+            progress=lambda s, f: say(f"navigation on the aided heading: {s}", 1.0),
+        )
     return _redetect_if_missed(
         session, calibration, templates, marker_config, nav_config, det, prior, nav
     )

@@ -94,6 +94,20 @@ class MarkerConfig:
         pinpoint sessions of 120 s (physics templates, the unaided prior): 0 -> 0.1 m raised
         the recall of in-range passes from 97.1 to 99.4 % (most misses had been such passes),
         false fixes unchanged (1.0 per 10 min); 0.15 and 0.2 m gave the same recall.
+    motion_min_margin : float, sigma^2
+        Motion-prior path: the residual of the runner-up marker hypothesis must exceed the
+        winner's by this much, divided by ``max(1, chi2)`` of the winner (twice the log
+        likelihood ratio in units of the fit's own residual scatter; 15 is a ratio of about
+        1800). Set with converged fits of both hypotheses on 12 sessions of 120 s (pinpoint
+        seeds 101-112, unaided prior, physics templates; not the benchmark's seeds). Of the
+        candidates that passed every other test, 1635 were right identities and none wrong
+        (with learned templates one, at a margin of 0.1). 809 of the 810 in-range passes
+        passed at 15, 802 at 25. The 52 candidates that matched no marker pass (reduced
+        chi-square 1.3-2.9, against 0.6-1.3 for right identities) passed the raw margin 36
+        times at 15 and 22 at 25, the scaled one 14 times at 15. One such on pinpoint seed 19,
+        at the session's first pass (chi2 2.6, margin 18.7), had pulled the navigation 0.3 m
+        off (docs/markers.md). Before the motion fit's active set (kernel.py) the runner-up
+        often stopped unconverged at a bound, and the raw margin was 25.
     motion_speed_sd_floor_rel : float
         Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd.
         Measured on 10 pinpoint sessions of 120 s (719 in-range fixes): speed error 3.8 % RMS,
@@ -158,7 +172,7 @@ class MarkerConfig:
     motion_max_chi2: float = 3.0
     motion_max_dv_sigmas: float = 6.0
     motion_speed_sd_floor_rel: float = 0.03
-    motion_min_margin: float = 25.0
+    motion_min_margin: float = 15.0
     lateral_sign_margin: float = 25.0
     motion_sd_along_floor_m: float = 0.0005
     sd_across_floor_m: float = 0.002

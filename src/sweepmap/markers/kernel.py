@@ -296,7 +296,7 @@ def _pose_eval(
         g_out[i, 2] = complex(g2r, g2i)
 
 
-# The Levenberg-Marquardt fit below runs ~50 model evaluations on windows of ~10-30 samples,
+# The Levenberg-Marquardt fit below runs ~30 model evaluations on windows of ~10-30 samples,
 # thousands of times per session: everything is done in place on preallocated buffers (no
 # temporaries per evaluation), the Jacobian is projected only for accepted steps (a rejected
 # trial needs the cost alone), the 7 x 7 damped normal equations are solved by a small LU,
@@ -514,6 +514,7 @@ def _lm(
     b = np.empty(npar)
     rhs = np.empty(npar)
     delta = np.empty(npar)
+    free = np.empty(npar, np.bool_)
     theta = theta0.copy()
     trial = np.empty(npar)
     args = (tau, z, pos0, rot, offsets, ca, cd, origin, step, prod, scale, q, sigma, pmean, pw)
@@ -528,13 +529,24 @@ def _lm(
             for i in range(n):
                 s += (cols[i, a].conjugate() * r_cur[i]).real
             b[a] = s + pw[a] ** 2 * (theta[a] - pmean[a])
+        # the active set: a parameter at a bound whose gradient points out of the box is held
+        # there (its row and column dropped from the step). Clipping the full step instead
+        # left a third of the fits creeping along a bound until max_iter (docs/markers.md).
+        for a in range(npar):
+            free[a] = not (
+                (theta[a] <= lo[a] and b[a] > 0.0) or (theta[a] >= hi[a] and b[a] < 0.0)
+            )
         improved = False
         for _inner in range(8):
             for a in range(npar):
                 for c in range(npar):
-                    ha[a, c] = h[a, c]
-                ha[a, a] += lam * h[a, a] + 1e-12
-                rhs[a] = -b[a]
+                    ha[a, c] = h[a, c] if (free[a] and free[c]) else 0.0
+                if free[a]:
+                    ha[a, a] += lam * h[a, a] + 1e-12
+                    rhs[a] = -b[a]
+                else:
+                    ha[a, a] = 1.0
+                    rhs[a] = 0.0
             _solve_small(ha, rhs, delta)
             for a in range(npar):
                 trial[a] = min(max(theta[a] + delta[a], lo[a]), hi[a])

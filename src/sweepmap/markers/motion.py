@@ -590,8 +590,13 @@ def _detect_once(
             reason = f"gain {abs(gain):.2f} outside {cfg.gain_range}"
         elif abs(np.angle(gain)) > cfg.max_gain_phase:
             reason = f"gain phase {math.degrees(np.angle(gain)):.0f} deg"
-        elif margin < cfg.motion_min_margin:
-            reason = f"margin {margin:.1f} to {runner} < {cfg.motion_min_margin}"
+        elif margin / max(1.0, chi2) < cfg.motion_min_margin:
+            # a likelihood ratio in units of the winner's own residual scatter: a fit that
+            # leaves chi2 > 1 overstates how much worse the runner-up is (quasi-likelihood)
+            reason = (
+                f"margin {margin:.1f} to {runner} / max(1, chi2 {chi2:.2f}) < "
+                f"{cfg.motion_min_margin}"
+            )
         sd_t = sd_th[0] * scale / max(abs(v_c), 0.05)
         if math.isfinite(t_mirror) and not reason:
             # (l, yaw) and (-l, -yaw) read alike: put the transit between the two solutions
