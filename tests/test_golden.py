@@ -190,9 +190,13 @@ def test_text_row_count_nan_and_column_changes_are_all_caught(
     column name or a whole table changes, THEN each is reported; NaN where NaN was passes."""
     targets = committed["pinpoint"]["targets"]
     fixes = committed["pinpoint"]["marker_fixes"]
-    other = "likely-clutter" if targets.columns["category"][1] != "likely-clutter" else "dig"
-    (p,) = replay.compare_table("targets", targets, _with(targets, "category", 1, other))
-    assert "category" in p and other in p
+    # the row and the category come from the file: the golden session's dig list is short
+    # and changes with the code (one row since 2026-12-25)
+    row = len(targets) - 1
+    assert row >= 0
+    other = "likely-clutter" if targets.columns["category"][row] != "likely-clutter" else "dig"
+    (p,) = replay.compare_table("targets", targets, _with(targets, "category", row, other))
+    assert "category" in p and other in p and f"row {row}" in p
 
     mid = "M2" if fixes.columns["marker_id"][0] != "M2" else "M1"
     (p,) = replay.compare_table("marker_fixes", fixes, _with(fixes, "marker_id", 0, mid))
