@@ -191,7 +191,7 @@ def test_text_row_count_nan_and_column_changes_are_all_caught(
     targets = committed["pinpoint"]["targets"]
     fixes = committed["pinpoint"]["marker_fixes"]
     # the row and the category come from the file: the golden session's dig list is short
-    # and changes with the code (one row since 2026-12-25)
+    # and changes with the code (it had one row in an experiment of 2026-12-25)
     row = len(targets) - 1
     assert row >= 0
     other = "likely-clutter" if targets.columns["category"][row] != "likely-clutter" else "dig"

@@ -316,19 +316,14 @@ def markers_and_navigation(
         # magnetometer: fix chi-square 17 per fix, 85 % of epochs within 3 sigma). The aided
         # navigation's yaw is pinned by the fixes, so the markers run again on it (chi-square
         # 1.5, 100 %, horizontal RMSE 17 -> 14 mm).
-        det = detect_markers(
+        det, nav = _markers_and_navigation_on(
+            nav.best,
             session,
-            templates=templates,
-            config=marker_config,
-            motion=nav.best,
-            progress=lambda s, f: say(f"markers on the aided heading: {s}", 1.0),
-        )
-        nav = navigate(
-            session,
-            det.fixes,
-            calibration=calibration,
-            config=nav_config,
-            progress=lambda s, f: say(f"navigation on the aided heading: {s}", 1.0),
+            calibration,
+            templates,
+            marker_config,
+            nav_config,
+            lambda s, f: say(f"on the aided heading: {s}", 1.0),
         )
     return _redetect_if_missed(
         session, calibration, templates, marker_config, nav_config, det, prior, nav
@@ -423,6 +418,39 @@ REDETECT_BELOW = 0.5
 REDETECT_LATERAL_M = 0.09
 
 
+def _markers_and_navigation_on(
+    motion: NavTrajectory,
+    session: Session,
+    calibration: Calibration | None,
+    templates: TemplateBank,
+    marker_config: MarkerConfig | None,
+    nav_config: NavigationConfig | None,
+    progress: Progress | None = None,
+) -> tuple[MarkerDetection, NavigationResult]:
+    """The markers with ``motion`` as their prior, then the navigation aided by their fixes:
+    the second pass of :func:`markers_and_navigation` (after a heading search) and of
+    :func:`_redetect_if_missed`, run on an aided navigation's trajectory."""
+    from sweepmap.markers import detect_markers
+    from sweepmap.navigation import navigate
+
+    say = progress or (lambda step, fraction: None)
+    det = detect_markers(
+        session,
+        templates=templates,
+        config=marker_config,
+        motion=motion,
+        progress=lambda s, f: say(f"markers: {s}", f),
+    )
+    nav = navigate(
+        session,
+        det.fixes,
+        calibration=calibration,
+        config=nav_config,
+        progress=lambda s, f: say(f"navigation: {s}", f),
+    )
+    return det, nav
+
+
 def _redetect_if_missed(
     session: Session,
     calibration: Calibration | None,
@@ -447,15 +475,15 @@ def _redetect_if_missed(
     """
     import math
 
-    from sweepmap.markers import crossings, detect_markers
-    from sweepmap.navigation import navigate
+    from sweepmap.markers import crossings
     from sweepmap.pipeline_clock import consistent_marker_rows
 
     expected = crossings(nav.best, session.markers, REDETECT_LATERAL_M)
     if len(det.fixes) >= REDETECT_BELOW * expected:
         return det, prior, nav
-    det2 = detect_markers(session, templates=templates, config=marker_config, motion=nav.best)
-    nav2 = navigate(session, det2.fixes, calibration=calibration, config=nav_config)
+    det2, nav2 = _markers_and_navigation_on(
+        nav.best, session, calibration, templates, marker_config, nav_config
+    )
     if consistent_marker_rows(nav2, -math.inf, math.inf) > consistent_marker_rows(
         nav, -math.inf, math.inf
     ):
