@@ -133,12 +133,13 @@ def _refinement_gains(inputs: tuple[Any, ...], out: tuple[Any, ...]) -> np.ndarr
     from sweepmap.markers import kernel
 
     (win_ptr, tau, z, rot, pos0, _act, disc_ptr, offsets, ca, cd, origin, step, prod, scale,
-     order, sigma, theta0, pmean, pw, lo, hi, _it) = inputs
+     order, sigma, theta0, pmean, pw_all, lo, hi, _it) = inputs
     theta = out[0]
     gains = []
     for w in range(len(win_ptr) - 1):
         a, e = int(win_ptr[w]), int(win_ptr[w + 1])
         n = e - a
+        pw = pw_all[w]  # the priors' weights of this window
         q = np.empty((n, order + 1))
         kernel._baseline_basis_into(tau[a:e], order, q)
         for j in range(pos0.shape[0]):
@@ -154,12 +155,13 @@ def _refinement_gains(inputs: tuple[Any, ...], out: tuple[Any, ...]) -> np.ndarr
                 args = (tau[a:e], z[a:e], p0, rot[a:e], offsets[d0:d1], ca[d0:d1], cd[d0:d1],
                         origin, step, prod, scale, q, sigma, pmean, pw)
 
-                def res(x: np.ndarray, args: Any = args, bufs: Any = bufs) -> np.ndarray:
+                def res(x: np.ndarray, args: Any = args, bufs: Any = bufs,
+                        pw: Any = pw) -> np.ndarray:
                     kernel._model_and_cost(x, *args, *bufs)
                     return np.concatenate([bufs[3].real, bufs[3].imag, pw * (x - pmean)])
 
                 def jac(x: np.ndarray, args: Any = args, bufs: Any = bufs,
-                        cols: Any = cols, q: Any = q) -> np.ndarray:
+                        cols: Any = cols, q: Any = q, pw: Any = pw) -> np.ndarray:
                     kernel._model_and_cost(x, *args, *bufs)
                     kernel._jacobian(x, args[0], bufs[1], bufs[2], q, sigma, cols)
                     return np.vstack([cols.real, cols.imag, np.diag(pw)])
@@ -291,3 +293,36 @@ def test_the_transit_speed_sd_covers_its_error() -> None:
     # 1.35 without it (0.97 and 2.04 on 10 sessions, docs/markers.md)
     assert len(z) >= 100
     assert 0.6 <= rms <= 1.25, rms
+
+
+def _det(t: float, mid: str, chi2: float, speed: float = 0.5) -> Any:
+    """The fields of a Detection that the duplicate rule reads."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(params=np.array([t, speed]), marker_id=mid, chi2=chi2)
+
+
+def test_duplicates_and_overlapping_identities_keep_the_best_fit() -> None:
+    from sweepmap.markers.motion import _dedupe
+
+    # GIVEN two fits of one pass as the same marker 0.1 m apart (0.2 s at 0.5 m/s)
+    a, b = _det(1.0, "M1", 0.8), _det(1.2, "M1", 0.6)
+    # THEN the better one stays, alone
+    assert _dedupe([a, b], 0.15) == [b]
+    # GIVEN two identified fits of different markers whose windows share samples
+    c, d = _det(3.0, "M1", 1.9), _det(3.3, "M2", 0.7)  # 0.15 m apart
+    # THEN only the better fitting identity gives a fix (with overlap_m 0.36 m), while
+    # without the overlap rule both pass (they are more than min_separation apart)
+    assert _dedupe([c, d], 0.15, (), 0.36) == [d]
+    assert _dedupe([c, d], 0.15) == [c, d]
+    # GIVEN an identified fit and a better fitting but unidentified one of another marker in
+    # the same samples THEN neither gives a fix
+    e, f = _det(5.0, "M1", 2.6), _det(5.3, "M2", 0.5)
+    assert _dedupe([e], 0.15, [f], 0.36) == []
+    # GIVEN the unidentified better fit names the same marker THEN the fix stays: it only
+    # confirms the identity
+    g = _det(5.1, "M1", 0.5)
+    assert _dedupe([e], 0.15, [g], 0.36) == [e]
+    # GIVEN imprints of two markers 0.5 m apart on one pass THEN both stay
+    h, k = _det(7.0, "M1", 0.9), _det(8.0, "M2", 0.8)
+    assert _dedupe([h, k], 0.15, (), 0.36) == [h, k]

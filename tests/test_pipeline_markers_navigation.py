@@ -218,3 +218,34 @@ def test_a_poorly_fitting_candidate_at_the_first_pass_gives_no_fix(calibration):
     best, tr = nav.best, session.truth.trajectory
     truth = np.column_stack([np.interp(best.time, tr.time, tr.position_n[:, k]) for k in (0, 1)])
     assert float(np.max(np.hypot(*(best.position_n[:, :2] - truth).T))) < 0.1
+
+
+def test_an_identified_fit_gives_way_to_a_better_fitting_imprint_it_overlaps(calibration):
+    """GIVEN pinpoint seed 19 with the fit's velocity error held to the prior's own sd
+    (``dv_sd_floor_m_s`` 0.01 m/s), under which the candidate 0.3 s before the first pass
+    fits M1 with chi-square 2.65 and a margin of 62.6 over M2 (24 > 15 in units of its
+    scatter), so every test of its own passes, WHEN markers and navigation run, THEN it gives
+    no fix: the true pass's M2 fit in the same samples fits better (chi-square 0.47; itself
+    unidentified, margin 5.6), and two markers' imprints cannot overlap. Every fix lies
+    within 0.1 s of a truth pass of the marker it names and the navigation stays within
+    0.1 m (that one fix had pulled it 0.3 m off, docs/markers.md)."""
+    from sweepmap.markers import MarkerConfig
+
+    session = simulate(replace(load_scenario("pinpoint"), seed=19))
+    cfg = MarkerConfig(dv_sd_floor_m_s=0.01, motion_speed_sd_floor_rel=0.02)
+    det, _, nav = markers_and_navigation(session, calibration, marker_config=cfg)
+    assert det is not None and session.truth is not None
+    passes = session.truth.marker_passes
+    assert passes is not None
+
+    def on_a_pass(t: float, mid: str) -> bool:
+        k = int(np.argmin(np.abs(passes.time - t)))
+        return bool(abs(passes.time[k] - t) < 0.1 and passes.marker_id[k] == mid)
+
+    # the scenario: an accepted detection that is no pass of its marker
+    assert any(d.accepted and not on_a_pass(d.params[0], d.marker_id) for d in det.detections)
+    assert len(det.fixes) >= 30
+    assert all(on_a_pass(t, m) for t, m in zip(det.fixes.time, det.fixes.marker_id, strict=True))
+    best, tr = nav.best, session.truth.trajectory
+    truth = np.column_stack([np.interp(best.time, tr.time, tr.position_n[:, k]) for k in (0, 1)])
+    assert float(np.max(np.hypot(*(best.position_n[:, :2] - truth).T))) < 0.1

@@ -108,13 +108,27 @@ class MarkerConfig:
         at the session's first pass (chi2 2.6, margin 18.7), had pulled the navigation 0.3 m
         off (docs/markers.md). Before the motion fit's active set (kernel.py) the runner-up
         often stopped unconverged at a bound, and the raw margin was 25.
+    dv_sd_m_s, dv_sd_floor_m_s : float, m/s
+        Motion-prior path: the prior sd of the window's along-track velocity error is the
+        prior's own velocity sd along the marker axis at the candidate, with
+        ``dv_sd_floor_m_s`` in quadrature, at most ``dv_sd_m_s``. The unaided prior knows the
+        speed of a sweep to about 1 % (0.010 m/s sd against 0.008-0.010 m/s RMS error,
+        pinpoint seeds 101-102); with a fixed 0.05 m/s the imprint's spatial scale, which the
+        discs' pitch measures only coarsely, moves a speed the prior had right. The default
+        floor equals the cap, i.e. the fixed 0.05 m/s: with a floor of 0.01 m/s (pinpoint
+        seeds 101-112, 120 s, unaided prior, physics templates) the speed error fell 4.7 ->
+        2.4-2.6 % RMS and the along-track RMSE 8.4 -> 7.7 and 7.6 -> 6.7 mm, recall unchanged
+        or better, but the navigation's sigma is then dishonest in two fault scenarios
+        (more fixes, whose lateral errors repeat pass after pass; docs/markers.md).
     motion_speed_sd_floor_rel : float
-        Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd.
-        Measured on 10 pinpoint sessions of 120 s (719 in-range fixes): speed error 3.8 % RMS,
-        error over the fit's own sd 2.04 RMS, so the fit's sd misses about as much again (the
-        window's constant velocity error is a model, the prior's velocity varies inside it).
-        With 3 % the navigation's marker speed is weighted by its measured error (pinpoint
-        seeds 1-10: horizontal RMSE 17.0 -> 15.6 mm, NEES in band filtered 87 -> 91 %).
+        Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd
+        (the window's constant velocity error is a model, the prior's velocity varies inside
+        it). Measured on 10 pinpoint sessions of 120 s (719 in-range fixes): speed error
+        3.8 % RMS, error over the fit's own sd 2.04 RMS. With 3 % the navigation's marker
+        speed is weighted by its measured error (pinpoint seeds 1-10: horizontal RMSE 17.0 ->
+        15.6 mm, NEES in band filtered 87 -> 91 %). With the velocity prior at a 0.01 m/s
+        floor the error over sd is 2.09 RMS without it and 1.03 with 2 % (seeds 101-108,
+        554 fixes).
     estimate_latency : bool
         Motion-prior path: estimate the detector's time-stamp latency left in the fixes from
         the survey (:func:`sweepmap.markers.latency.residual_latency`) and subtract it from
@@ -165,6 +179,7 @@ class MarkerConfig:
     dv_across_sd_m_s: float = 0.3
     lateral_start_m: float = 0.03
     dv_sd_m_s: float = 0.05
+    dv_sd_floor_m_s: float = 0.05
     height_sd_m: float = 0.01
     motion_gain_sd: float = 0.1
     baseline_order: int = 2

@@ -704,7 +704,7 @@ def _fit_window(
                 sigma,
                 theta0[w, j, s],
                 pmean,
-                pw,
+                pw[w],
                 lo[w, j, s],
                 hi[w, j, s],
                 max_iter,
@@ -739,7 +739,9 @@ def motion_fit_batch(inputs: Any) -> Any:  # pragma: no cover - compiled
     disc_ptr, offsets, ca, cd : marker ``j``'s discs are ``disc_ptr[j]:disc_ptr[j + 1]``.
     origin, step, prod, scale : the field grid.
     baseline_order : int -- the polynomial baseline (in ``tau``) projected out per window.
-    theta0, lo, hi : (W, M, S, 7) -- starts and bounds; ``pmean``, ``pw`` (7,) the priors.
+    theta0, lo, hi : (W, M, S, 7) -- starts and bounds.
+    pmean : (7,) -- the priors' means; pw : (W, 7) -- their weights (1 / sd) per window, so
+        that a window's prior can follow the motion prior's own sd there.
 
     Returns
     -------

@@ -28,7 +28,7 @@ from __future__ import annotations
 import bisect
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -259,6 +259,7 @@ def _fit_axis(
     pos: FloatArray,
     r_nb: FloatArray,
     pos_sd_h: FloatArray,
+    vel_sd_h: FloatArray,
     grid: Any,
     sigma: float,
     cfg: MarkerConfig,
@@ -268,6 +269,11 @@ def _fit_axis(
 ) -> list[tuple[_Window, list[tuple[str, Any, float, Any]], FloatArray]]:
     """Fit every marker hypothesis on ``axis`` from every lateral start in every window, in
     one compiled call (:func:`sweepmap.markers.kernel.motion_fit_batch`).
+
+    ``pw`` (7,) are the priors' weights; the along-track velocity error's (index 2) is set
+    per window from the prior's own velocity sd along the axis at ``t_ref`` (``vel_sd_h``,
+    (n, 2) easting and northing, m/s), with ``MarkerConfig.dv_sd_floor_m_s`` in quadrature
+    and at most ``dv_sd_m_s``.
 
     Returns, per window, ``(window, hypotheses, tau)`` with ``hypotheses`` a list of
     ``(marker id, [(rss, theta, H, m) per lateral start], lat0, pos0)`` in the order of
@@ -307,6 +313,14 @@ def _fit_axis(
                 active[w, j] = math.hypot(win.a_peak - a_mk[j], lat0[w, j]) <= gate
     a_pk = np.array([w.a_peak for w in wins])
     d_al = a_mk[None, :] - a_pk[:, None]  # (W, M)
+    # the prior knows the head's speed to about 1 % on a sweep; a loose dv lets the imprint's
+    # spatial scale, which the discs' pitch measures only coarsely, move it (docs/markers.md)
+    sd_e = np.interp(t_ref, t, vel_sd_h[:, 0])
+    sd_n = np.interp(t_ref, t, vel_sd_h[:, 1])
+    sd_al = np.hypot(np.hypot(u[0] * sd_e, u[1] * sd_n), cfg.dv_sd_floor_m_s)
+    sd_al = np.where(np.isfinite(sd_al), np.minimum(sd_al, cfg.dv_sd_m_s), cfg.dv_sd_m_s)
+    pw_w = np.repeat(pw[None, :], n_w, axis=0)
+    pw_w[:, 2] = 1.0 / sd_al
     theta0 = np.zeros((n_w, n_m, n_s, N_PARAMS))
     theta0[..., 0] = d_al[:, :, None]
     theta0[..., 1] = np.array(l_starts)[None, None, :] - lat0[:, :, None]
@@ -346,7 +360,7 @@ def _fit_axis(
             sigma,
             theta0,
             pmean,
-            pw,
+            pw_w,
             lo,
             hi,
             cfg.max_iter,
@@ -415,6 +429,9 @@ def _detect_once(
     pos_sd_h = np.hypot(
         np.interp(t, motion.time, motion.position_sd_n[:, 0]),
         np.interp(t, motion.time, motion.position_sd_n[:, 1]),
+    )
+    vel_sd_h = np.column_stack(
+        [np.interp(t, motion.time, motion.velocity_sd_n[:, k]) for k in (0, 1)]
     )
     grid = bank.grid
     terms = {mid: _disc_terms(bank, mk) for mid, mk in markers.items()}
@@ -498,6 +515,7 @@ def _detect_once(
                 pos,
                 r_nb,
                 pos_sd_h,
+                vel_sd_h,
                 grid,
                 sigma,
                 cfg,
@@ -508,6 +526,7 @@ def _detect_once(
         )
     fitted.sort(key=lambda f: f[0].cand)
     dets: list[Detection] = []
+    unidentified_dets: list[Detection] = []
     for ic, (win, hyps, tau) in enumerate(fitted):
         say("fit", 0.3 + 0.7 * (ic + 1) / max(1, len(fitted)))
         axis, idx, t_ref = win.axis, win.idx, win.t_ref
@@ -575,6 +594,7 @@ def _detect_once(
         scale = max(1.0, math.sqrt(chi2))
         sd_th = np.sqrt(np.clip(np.diag(cov), 0.0, None))
         ambiguous = (rss_mirror - rss) < cfg.lateral_sign_margin
+        unidentified = False
         if reason:
             pass
         elif amplitude < floor:
@@ -593,6 +613,7 @@ def _detect_once(
         elif margin / max(1.0, chi2) < cfg.motion_min_margin:
             # a likelihood ratio in units of the winner's own residual scatter: a fit that
             # leaves chi2 > 1 overstates how much worse the runner-up is (quasi-likelihood)
+            unidentified = True
             reason = (
                 f"margin {margin:.1f} to {runner} / max(1, chi2 {chi2:.2f}) < "
                 f"{cfg.motion_min_margin}"
@@ -608,37 +629,38 @@ def _detect_once(
         sd = np.array([sd_t, sd_th[2] * scale, 0.0, sd_th[3] * scale, sd_th[1] * scale, 0.0, 0.0])
         zc = zw - zw.mean()
         tss = float(np.sum(np.abs(zc) ** 2)) / sigma**2
-        dets.append(
-            Detection(
-                accepted=reason == "",
-                reason=reason,
-                marker_id=mid,
-                runner_up=runner,
-                mf_time=t_ref,
-                mf_score=mf_score,
-                mf_speed=float(np.interp(t_ref, tw, v_w)),
-                params=params,
-                sd=sd,
-                crb_time=float(sd_th[0] / max(abs(v_c), 0.05)),
-                gain=gain,
-                chi2=float(chi2),
-                margin=float(margin),
-                score=float(max(0.0, 1.0 - rss / max(tss, 1e-30))),
-                amplitude=amplitude,
-                window=np.array([tw[0], tw[-1]]),
-                motion=MotionFit(
-                    theta=theta,
-                    cov=cov,
-                    index=idx,
-                    model_v=model_v,
-                    lateral_sign_ambiguous=bool(ambiguous),
-                    rss_mirror=float(rss_mirror),
-                    rss=float(rss),
-                ),
-            )
+        det = Detection(
+            accepted=reason == "",
+            reason=reason,
+            marker_id=mid,
+            runner_up=runner,
+            mf_time=t_ref,
+            mf_score=mf_score,
+            mf_speed=float(np.interp(t_ref, tw, v_w)),
+            params=params,
+            sd=sd,
+            crb_time=float(sd_th[0] / max(abs(v_c), 0.05)),
+            gain=gain,
+            chi2=float(chi2),
+            margin=float(margin),
+            score=float(max(0.0, 1.0 - rss / max(tss, 1e-30))),
+            amplitude=amplitude,
+            window=np.array([tw[0], tw[-1]]),
+            motion=MotionFit(
+                theta=theta,
+                cov=cov,
+                index=idx,
+                model_v=model_v,
+                lateral_sign_ambiguous=bool(ambiguous),
+                rss_mirror=float(rss_mirror),
+                rss=float(rss),
+            ),
         )
+        dets.append(det)
+        if unidentified:
+            unidentified_dets.append(det)
     acc = [d for d in dets if d.accepted]
-    keep = _dedupe(acc, cfg.min_separation_m)
+    keep = _dedupe(acc, cfg.min_separation_m, unidentified_dets, 2.0 * cfg.window_half_m)
     latency = None
     if cfg.estimate_latency and keep:
         latency = _survey_latency(keep, markers, bank, cfg)
@@ -691,27 +713,54 @@ def _shifted(d: Any, tau: float) -> Any:
     return replace(d, params=params, mf_time=d.mf_time - tau, window=d.window - tau)
 
 
-def _dedupe(acc: list[Any], min_separation_m: float) -> list[Any]:
-    """Duplicates within ``min_separation_m / |v|`` in time keep the best chi-square; sorted by
-    time. The kept transit times are held sorted, so each candidate is compared only with
-    the kept ones near it (not all of them: this was quadratic in the number of fixes)."""
+def _dedupe(
+    acc: list[Any],
+    min_separation_m: float,
+    unidentified: Sequence[Any] = (),
+    overlap_m: float = 0.0,
+) -> list[Any]:
+    """The accepted detections ``acc`` that no better-fitting one contradicts, sorted by time.
+
+    Taken in order of chi-square, a detection gives way to a kept one
+    - of the same marker within ``min_separation_m / |v|`` in time (a duplicate);
+    - of another marker within ``overlap_m / |v|`` (their windows share samples, and two
+      markers' imprints cannot overlap: a site's markers are >= 0.5 m apart and the head
+      passes within ``max_lateral_m`` of the one it reads).
+    The ``unidentified`` detections (they passed every test but the identification margin)
+    take part in the second rule but give no fix: the imprint there is a marker's, only not
+    surely which, so a worse-fitting identity in the same samples is no fix either
+    (pinpoint seed 19's first pass, docs/markers.md).
+
+    The kept transit times are held sorted, so each candidate is compared only with the
+    kept ones near it (not all of them: this was quadratic in the number of fixes).
+    """
     keep: list[Any] = []
     times: list[float] = []
-    # the gap is at most min_separation_m / 0.1 (the speed floor); a small slack so that the
-    # exact test below decides, as before
-    for det in sorted(acc, key=lambda x: x.chi2):
+    kept: list[tuple[str, bool]] = []  # (marker id, gives a fix), in the order of ``times``
+    reach = max(min_separation_m, overlap_m)
+    pool = [(d, True) for d in acc] + [(d, False) for d in unidentified]
+    for det, fix in sorted(pool, key=lambda x: x[0].chi2):
         tc = float(det.params[0])
-        gap = min_separation_m / max(abs(det.params[1]), 0.1)
-        k = bisect.bisect_left(times, tc - gap - 1e-9)
+        v = max(abs(det.params[1]), 0.1)
+        # a small slack so that the exact tests below decide
+        k = bisect.bisect_left(times, tc - reach / v - 1e-9)
         clash = False
-        while k < len(times) and times[k] <= tc + gap + 1e-9:
-            if not abs(tc - times[k]) > gap:
-                clash = True
+        while k < len(times) and times[k] <= tc + reach / v + 1e-9:
+            mid, other_fix = kept[k]
+            dt = abs(tc - times[k])
+            if mid == det.marker_id:
+                clash = other_fix and not dt > min_separation_m / v
+            else:
+                clash = not dt > overlap_m / v
+            if clash:
                 break
             k += 1
         if not clash:
-            bisect.insort(times, tc)
-            keep.append(det)
+            k = bisect.bisect_left(times, tc)
+            times.insert(k, tc)
+            kept.insert(k, (det.marker_id, fix))
+            if fix:
+                keep.append(det)
     keep.sort(key=lambda x: x.params[0])
     return keep
 

@@ -78,6 +78,19 @@ class NavigationConfig:
         height above the disc tops) when the fixes give no ``sd_height``.
     marker_height_sd_floor : float, m -- lower bound of the fixes' own ``sd_height`` (the
         ground under the head is rough by several mm, thesis soil model; 2 mm).
+    marker_loose_variance_factor : float -- the variance of each position fix's loose
+        principal row (along the head's x line through it) is fused multiplied by this. A
+        line fix sits where that line crosses the marker axis, with the fitted |lateral
+        offset| in its sd along the line (markers/geometry.py), so that row's error is the
+        true lateral offset itself: the same pass after pass while the operator walks one
+        line, while the filter takes the fixes as independent. With a marker missing
+        (pinpoint seed 5) and the velocity prior of ``MarkerConfig.dv_sd_floor_m_s`` the
+        other marker's fixes were 30-40 mm ahead pass after pass, each with a 2-D chi-square
+        of 1.6-2.6, and together outweighed their sd (86.9 % of epochs within 3 sigma). 4
+        gave 100 % there and for a displaced marker, but with the velocity prior also 85.9 %
+        for a false marker 0.25 m from M2 and 88.0 % for a gyroscope hung 1 s (94.5 % and
+        95.9 % with 1). Default 1: the rows as the markers stage states them; a factor only
+        stands in for a model of the correlated error (docs/markers.md).
     gate_sigma : float -- default innovation gate [sigma] of every source (PX4: 5).
     gates : tuple of (source, gate_sigma) -- per-source overrides. Range: 3 sigma (13 mm),
         because vegetation returns are one-sided and 1.2-4 cm short: with 5 sigma they passed
@@ -158,6 +171,7 @@ class NavigationConfig:
     use_marker_height: bool = True
     marker_height_sd: float = 0.01
     marker_height_sd_floor: float = 0.002
+    marker_loose_variance_factor: float = 1.0
     use_turn_zupt: bool = True
     use_range: bool = True
     use_magnetometer: bool = True

@@ -82,6 +82,13 @@ def marker_control(
         )
     else:
         u_fix, w_fix = u, w
+    # the loose row's error repeats with the pass geometry (NavigationConfig)
+    loose = r_along > r_across
+    f = config.marker_loose_variance_factor
+    r_along, r_across = (
+        np.where(loose, f * r_along, r_along),
+        np.where(loose, r_across, f * r_across),
+    )
     n = len(idx)
     groups = np.arange(n)
     pos_rows = make_rows(
