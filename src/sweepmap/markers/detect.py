@@ -118,8 +118,10 @@ class MarkerConfig:
         floor equals the cap, i.e. the fixed 0.05 m/s: with a floor of 0.01 m/s (pinpoint
         seeds 101-112, 120 s, unaided prior, physics templates) the speed error fell 4.7 ->
         2.4-2.6 % RMS and the along-track RMSE 8.4 -> 7.7 and 7.6 -> 6.7 mm, recall unchanged
-        or better, but the navigation's sigma is then dishonest in two fault scenarios
-        (more fixes, whose lateral errors repeat pass after pass; docs/markers.md).
+        or better, but the navigation's sigma is then dishonest with a marker missing (86.9 %
+        of epochs within 3 sigma: more fixes, whose lateral errors repeat pass after pass),
+        and with the loose-row factor that mends it, for a false marker and a gyroscope hang
+        (``NavigationConfig.marker_loose_variance_factor``; docs/markers.md).
     motion_speed_sd_floor_rel : float
         Motion-prior path: relative sd added in quadrature to the fitted transit speed's sd
         (the window's constant velocity error is a model, the prior's velocity varies inside
