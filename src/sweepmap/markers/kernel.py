@@ -155,6 +155,54 @@ def grid_imprint(
 
 
 @numba.njit(cache=True, nogil=True)
+def _weigh(
+    p: Any, w0: float, w1: float, w2: float, w3: float, w4: float, w5: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """A node's trace ``P_xx + P_yy + P_zz`` and its ``n.P.n`` form (``w`` = the products'
+    weights ``n_x^2, n_y^2, n_z^2, 2 n_x n_y, 2 n_x n_z, 2 n_y n_z``)."""
+    return (
+        p[0] + p[1] + p[2],
+        w0 * p[0] + w1 * p[1] + w2 * p[2] + w3 * p[3] + w4 * p[4] + w5 * p[5],
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _trilinear(
+    a000: float,
+    a100: float,
+    a010: float,
+    a110: float,
+    a001: float,
+    a101: float,
+    a011: float,
+    a111: float,
+    wx: float,
+    wy: float,
+    wz: float,
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Trilinear value at the cell fractions ``(wx, wy, wz)`` of the corners ``a_xyz`` and its
+    derivatives along x, y, z in grid units."""
+    b00 = a000 + wx * (a100 - a000)
+    b10 = a010 + wx * (a110 - a010)
+    b01 = a001 + wx * (a101 - a001)
+    b11 = a011 + wx * (a111 - a011)
+    c0 = b00 + wy * (b10 - b00)
+    c1 = b01 + wy * (b11 - b01)
+    e00 = a100 - a000
+    e10 = a110 - a010
+    e01 = a101 - a001
+    e11 = a111 - a011
+    f0 = e00 + wy * (e10 - e00)
+    f1 = e01 + wy * (e11 - e01)
+    return (
+        c0 + wz * (c1 - c0),
+        f0 + wz * (f1 - f0),
+        (b10 - b00) + wz * ((b11 - b01) - (b10 - b00)),
+        c1 - c0,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
 def _pose_eval(
     pos: Any,
     rot: Any,
@@ -173,28 +221,23 @@ def _pose_eval(
 
     ``prod`` is the channel-last grid (nx, ny, nz, 8) of
     :class:`~sweepmap.markers.templates.FieldGrid`: a node's 8 channels (6 products, 2 zeros)
-    are one 64-byte line and the channel loop has a fixed trip count (measured ~25 % faster
-    than the channel-first layout with 6 channels); the channels are weighted into the trace
-    (``wt``) and the ``n.P.n`` form (``wn``), zero weights on the padding."""
+    are one 64-byte line. Each of the cell's 8 corners is weighted into the trace and the
+    ``n.P.n`` form (:func:`_weigh`) and only those two are interpolated (:func:`_trilinear`),
+    which the linearity of the interpolation makes equal to interpolating the 6 channels and
+    weighting after, at about a third of the arithmetic."""
     nx, ny, nz = prod.shape[0], prod.shape[1], prod.shape[2]
-    nch = GRID_CHANNELS  # a compile-time trip count (the loop is unrolled)
     inv = 1.0 / step
-    wt = np.zeros(nch)
-    wt[0] = 1.0
-    wt[1] = 1.0
-    wt[2] = 1.0
-    wn = np.zeros(nch)
     for i in range(pos.shape[0]):
         r00, r01, r02 = rot[i, 0, 0], rot[i, 0, 1], rot[i, 0, 2]
         r10, r11, r12 = rot[i, 1, 0], rot[i, 1, 1], rot[i, 1, 2]
         r20, r21, r22 = rot[i, 2, 0], rot[i, 2, 1], rot[i, 2, 2]
         n0, n1, n2 = r20, r21, r22  # marker up in body axes
-        wn[0] = n0 * n0
-        wn[1] = n1 * n1
-        wn[2] = n2 * n2
-        wn[3] = 2.0 * n0 * n1
-        wn[4] = 2.0 * n0 * n2
-        wn[5] = 2.0 * n1 * n2
+        w0 = n0 * n0
+        w1 = n1 * n1
+        w2 = n2 * n2
+        w3 = 2.0 * n0 * n1
+        w4 = 2.0 * n0 * n2
+        w5 = 2.0 * n1 * n2
         mre = 0.0
         mim = 0.0
         g0r = 0.0
@@ -222,58 +265,22 @@ def _pose_eval(
             wx = fx - ix
             wy = fy - iy
             wz = fz - iz
-            p000 = prod[ix, iy, iz]
-            p001 = prod[ix, iy, iz + 1]
-            p010 = prod[ix, iy + 1, iz]
-            p011 = prod[ix, iy + 1, iz + 1]
-            p100 = prod[ix + 1, iy, iz]
-            p101 = prod[ix + 1, iy, iz + 1]
-            p110 = prod[ix + 1, iy + 1, iz]
-            p111 = prod[ix + 1, iy + 1, iz + 1]
-            tr = 0.0
-            nn = 0.0
-            gtx = 0.0
-            gty = 0.0
-            gtz = 0.0
-            gnx = 0.0
-            gny = 0.0
-            gnz = 0.0
-            for c in range(nch):
-                a000 = p000[c]
-                a100 = p100[c]
-                a010 = p010[c]
-                a110 = p110[c]
-                a001 = p001[c]
-                a101 = p101[c]
-                a011 = p011[c]
-                a111 = p111[c]
-                b00 = a000 + wx * (a100 - a000)
-                b10 = a010 + wx * (a110 - a010)
-                b01 = a001 + wx * (a101 - a001)
-                b11 = a011 + wx * (a111 - a011)
-                c0 = b00 + wy * (b10 - b00)
-                c1 = b01 + wy * (b11 - b01)
-                val = c0 + wz * (c1 - c0)
-                # derivatives in grid units
-                e00 = a100 - a000
-                e10 = a110 - a010
-                e01 = a101 - a001
-                e11 = a111 - a011
-                f0 = e00 + wy * (e10 - e00)
-                f1 = e01 + wy * (e11 - e01)
-                dvx = f0 + wz * (f1 - f0)
-                dvy = (b10 - b00) + wz * ((b11 - b01) - (b10 - b00))
-                dvz = c1 - c0
-                t_c = wt[c]
-                n_c = wn[c]
-                tr += t_c * val
-                gtx += t_c * dvx
-                gty += t_c * dvy
-                gtz += t_c * dvz
-                nn += n_c * val
-                gnx += n_c * dvx
-                gny += n_c * dvy
-                gnz += n_c * dvz
+            # the interpolation is linear, so the channels are weighted into the trace and
+            # the n.P.n form at the 8 corners first and only those two are interpolated
+            t000, q000 = _weigh(prod[ix, iy, iz], w0, w1, w2, w3, w4, w5)
+            t100, q100 = _weigh(prod[ix + 1, iy, iz], w0, w1, w2, w3, w4, w5)
+            t010, q010 = _weigh(prod[ix, iy + 1, iz], w0, w1, w2, w3, w4, w5)
+            t110, q110 = _weigh(prod[ix + 1, iy + 1, iz], w0, w1, w2, w3, w4, w5)
+            t001, q001 = _weigh(prod[ix, iy, iz + 1], w0, w1, w2, w3, w4, w5)
+            t101, q101 = _weigh(prod[ix + 1, iy, iz + 1], w0, w1, w2, w3, w4, w5)
+            t011, q011 = _weigh(prod[ix, iy + 1, iz + 1], w0, w1, w2, w3, w4, w5)
+            t111, q111 = _weigh(prod[ix + 1, iy + 1, iz + 1], w0, w1, w2, w3, w4, w5)
+            tr, gtx, gty, gtz = _trilinear(
+                t000, t100, t010, t110, t001, t101, t011, t111, wx, wy, wz
+            )
+            nn, gnx, gny, gnz = _trilinear(
+                q000, q100, q010, q110, q001, q101, q011, q111, wx, wy, wz
+            )
             mre += ca[k].real * tr + cd[k].real * nn
             mim += ca[k].imag * tr + cd[k].imag * nn
             # gradient in body axes (per metre)
@@ -766,9 +773,30 @@ def motion_fit_batch_serial(inputs: Any) -> Any:  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True)
 def window_medians(x: Any, lo: Any, hi: Any) -> Any:  # pragma: no cover - compiled
-    """``median(x[lo[i]:hi[i]])`` for every ``i`` (the running median of ``motion.py``; one
-    compiled loop instead of a NumPy call per sample). Windows must be non-empty."""
+    """``median(x[lo[i]:hi[i]])`` for every ``i`` (the running median of ``motion.py``).
+
+    The windows must be non-empty and slide forward (``lo`` and ``hi`` non-decreasing, as
+    for windows about sorted times), and ``x`` finite: a sorted copy of the window is kept
+    and updated by binary insertion and removal, O(w) per step instead of a sort per
+    window. The values equal ``np.median`` of each window."""
     out = np.empty(lo.size)
+    buf = np.empty(x.size)
+    n = 0
+    a = 0  # the window in ``buf`` is x[a:b]
+    b = 0
     for i in range(lo.size):
-        out[i] = np.median(x[lo[i] : hi[i]])
+        while b < hi[i]:
+            v = x[b]
+            k = np.searchsorted(buf[:n], v)
+            buf[k + 1 : n + 1] = buf[k:n].copy()
+            buf[k] = v
+            n += 1
+            b += 1
+        while a < lo[i]:
+            k = np.searchsorted(buf[:n], x[a])
+            buf[k : n - 1] = buf[k + 1 : n].copy()
+            n -= 1
+            a += 1
+        h = n // 2
+        out[i] = buf[h] if n % 2 == 1 else 0.5 * (buf[h - 1] + buf[h])
     return out

@@ -159,7 +159,10 @@ def _running_median(t: FloatArray, x: FloatArray, width_s: float) -> FloatArray:
     """Median of ``x`` over ``|t' - t| <= width_s / 2`` at every sample (``t`` sorted)."""
     lo = np.searchsorted(t, t - 0.5 * width_s, side="left")
     hi = np.searchsorted(t, t + 0.5 * width_s, side="right")
-    return np.asarray(kernel.window_medians(np.ascontiguousarray(x, dtype=float), lo, hi))
+    x = np.ascontiguousarray(x, dtype=float)
+    if not np.all(np.isfinite(x)):  # the compiled running median needs finite values
+        return np.array([np.median(x[a:b]) for a, b in zip(lo, hi, strict=True)])
+    return np.asarray(kernel.window_medians(x, lo, hi))
 
 
 def _r_mn(axis: float) -> FloatArray:
@@ -276,7 +279,7 @@ def _fit_axis(
     and at most ``dv_sd_m_s``.
 
     Returns, per window, ``(window, hypotheses, tau)`` with ``hypotheses`` a list of
-    ``(marker id, [(rss, theta, H, m) per lateral start], lat0, pos0)`` in the order of
+    ``(marker id, [(rss, theta, cov, m) per lateral start], lat0, pos0)`` in the order of
     ``mids`` (gated-out hypotheses omitted), ``lat0`` the prior's lateral offset at
     ``t_ref`` and ``pos0`` (n, 3) its coil positions in that marker's frame.
     """
@@ -366,6 +369,7 @@ def _fit_axis(
             cfg.max_iter,
         )
     )
+    cov = _covariances(h, active)
     out = []
     for w, win in enumerate(wins):
         a, e = win_ptr[w], win_ptr[w + 1]
@@ -373,7 +377,7 @@ def _fit_axis(
             (
                 mid,
                 [
-                    (float(rss[w, j, s]), theta[w, j, s], h[w, j, s], m[j, s, a:e])
+                    (float(rss[w, j, s]), theta[w, j, s], cov[w, j, s], m[j, s, a:e])
                     for s in range(n_s)
                 ],
                 float(lat0[w, j]),
@@ -384,6 +388,19 @@ def _fit_axis(
         ]
         out.append((win, hyps, tau_all[a:e]))
     return out
+
+
+def _covariances(h: FloatArray, active: NDArray[np.bool_]) -> FloatArray:
+    """Inverse of every fitted information matrix ``h`` (W, M, S, 7, 7) in one batched call
+    (NaN where the hypothesis was not fitted); a singular one gets its pseudo-inverse."""
+    cov = np.full_like(h, np.nan)
+    sel = np.broadcast_to(active[:, :, None], h.shape[:3])
+    hs = h[sel]
+    try:
+        cov[sel] = np.linalg.inv(hs)
+    except np.linalg.LinAlgError:
+        cov[sel] = np.array([np.linalg.pinv(x) for x in hs])
+    return cov
 
 
 def detect_with_motion(
@@ -540,10 +557,10 @@ def _detect_once(
             # recs: (rss, theta, h, m) per lateral start, in the order of ``l_starts``
             best_fit = None
             per_sign: dict[int, Any] = {}
-            for rss_k, theta_k, h_k, m_k in recs:
+            for rss_k, theta_k, cov_k, m_k in recs:
                 lat = lat0 + theta_k[1]
                 key = 1 if lat >= 0 else -1
-                rec = (rss_k, theta_k, h_k, m_k, pos0, lat)
+                rec = (rss_k, theta_k, cov_k, m_k, pos0, lat)
                 if key not in per_sign or rss_k < per_sign[key][0]:
                     per_sign[key] = rec
                 if best_fit is None or rss_k < best_fit[0]:
@@ -556,7 +573,7 @@ def _detect_once(
         if not fits:
             continue
         fits.sort(key=lambda f: f[0][0])
-        (rss, theta, h, m, pos0, lat), rss_mirror, mid = fits[0]
+        (rss, theta, cov, m, pos0, lat), rss_mirror, mid = fits[0]
         n = len(idx)
         dof = max(2 * n - len(theta) - 2 * (cfg.baseline_order + 1), 1)
         chi2 = rss / dof
@@ -587,10 +604,6 @@ def _detect_once(
                     sm, tm = (s_m, tw) if s_m[-1] > s_m[0] else (s_m[::-1], tw[::-1])
                     if sm[0] < 0.0 < sm[-1]:
                         t_mirror = float(np.interp(0.0, sm, tm))
-        try:
-            cov = np.linalg.inv(h)
-        except np.linalg.LinAlgError:
-            cov = np.linalg.pinv(h)
         scale = max(1.0, math.sqrt(chi2))
         sd_th = np.sqrt(np.clip(np.diag(cov), 0.0, None))
         ambiguous = (rss_mirror - rss) < cfg.lateral_sign_margin
@@ -665,8 +678,9 @@ def _detect_once(
     if cfg.estimate_latency and keep:
         latency = _survey_latency(keep, markers, bank, cfg)
         # one shift for all: the duplicates' choice, made on time differences, stands
-        dets = [_shifted(d, latency.latency_s) for d in dets]
-        keep = [_shifted(d, latency.latency_s) for d in keep]
+        shifted = {id(d): _shifted(d, latency.latency_s) for d in dets}
+        dets = list(shifted.values())
+        keep = [shifted[id(d)] for d in keep]
     fixes = _motion_fixes(keep, markers, cfg) if keep else _empty_fixes()
     # each imprint pins the coil centre to a line along the head's x axis (geometry.py)
     fixes = fixes_on_sweep_lines(fixes, motion, tuple(markers.values()))
