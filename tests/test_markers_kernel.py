@@ -37,13 +37,15 @@ def _pose(grid: FieldGrid, mk: MarkerSpec, pos: np.ndarray, rot: np.ndarray) -> 
     off, a, d = _terms(mk)
     m = np.empty(len(pos), complex)
     g = np.empty((len(pos), 3), complex)
-    kernel._pose_eval(pos, rot, off, a, d, np.asarray(grid.origin, float), grid.step,
-                      grid.products, m, g)
+    kernel._pose_eval(
+        pos, rot, off, a, d, np.asarray(grid.origin, float), grid.step, grid.products, m, g
+    )
     return m, g
 
 
-@pytest.mark.parametrize(("h", "lat", "roll", "yaw"), [(0.09, 0.0, 0.0, 0.0),
-                                                        (0.12, -0.04, 0.2, 0.15)])
+@pytest.mark.parametrize(
+    ("h", "lat", "roll", "yaw"), [(0.09, 0.0, 0.0, 0.0), (0.12, -0.04, 0.2, 0.15)]
+)
 def test_pose_driven_imprint_equals_the_time_driven_one(
     grid: FieldGrid, h: float, lat: float, roll: float, yaw: float
 ) -> None:
@@ -58,8 +60,17 @@ def test_pose_driven_imprint_equals_the_time_driven_one(
     # WHEN both are evaluated on the same grid
     m, _ = _pose(grid, mk, pos, rot)
     off, a, d = _terms(mk)
-    ref = kernel.grid_imprint(tau, np.array([0.5, 0.0, h, lat, roll, yaw]), off, a, d,
-                              np.asarray(grid.origin, float), grid.step, grid.products, 1.0)
+    ref = kernel.grid_imprint(
+        tau,
+        np.array([0.5, 0.0, h, lat, roll, yaw]),
+        off,
+        a,
+        d,
+        np.asarray(grid.origin, float),
+        grid.step,
+        grid.products,
+        1.0,
+    )
     # THEN they agree to rounding
     assert np.max(np.abs(m)) > 0.0
     assert np.max(np.abs(m - ref)) <= 1e-12 * np.max(np.abs(ref))
@@ -70,8 +81,9 @@ def test_pose_gradient_is_the_derivative_of_the_imprint(grid: FieldGrid) -> None
     mk = MarkerSpec("M", "FeAlAlFe", 0.05, 0.0, 0.0)
     rng = np.random.default_rng(3)
     n = 200
-    pos = np.column_stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-0.06, 0.06, n),
-                           rng.uniform(0.06, 0.13, n)])
+    pos = np.column_stack(
+        [rng.uniform(-0.2, 0.2, n), rng.uniform(-0.06, 0.06, n), rng.uniform(0.06, 0.13, n)]
+    )
     rot = np.stack([_r_mb(r, y) for r, y in rng.uniform(-0.3, 0.3, (n, 2))])
     m, g = _pose(grid, mk, pos, rot)
     eps = 1e-7

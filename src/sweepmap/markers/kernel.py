@@ -540,9 +540,7 @@ def _lm(
         # there (its row and column dropped from the step). Clipping the full step instead
         # left a third of the fits creeping along a bound until max_iter (docs/markers.md).
         for a in range(npar):
-            free[a] = not (
-                (theta[a] <= lo[a] and b[a] > 0.0) or (theta[a] >= hi[a] and b[a] < 0.0)
-            )
+            free[a] = not ((theta[a] <= lo[a] and b[a] > 0.0) or (theta[a] >= hi[a] and b[a] < 0.0))
         improved = False
         for _inner in range(8):
             for a in range(npar):
