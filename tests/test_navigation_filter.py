@@ -82,6 +82,43 @@ def test_static_and_turns_detected_from_the_imu(runs):
         assert 15 < len(r.turns) < 40
 
 
+def _across_heading_velocity(session, times):  # type: ignore[no-untyped-def]
+    """The true coil velocity across the head's heading [m/s] at ``times``."""
+    from sweepmap import rotations
+
+    tr = session.truth.trajectory
+    v = np.column_stack(
+        [np.interp(times, tr.time, np.gradient(tr.position_n[:, k], tr.time)) for k in (0, 1)]
+    )
+    k = np.clip(np.searchsorted(tr.time, times), 0, len(tr.time) - 1)
+    x_n = rotations.as_matrix(tr.quat_nb[k])[:, :2, 0]
+    x_n /= np.linalg.norm(x_n, axis=1, keepdims=True)
+    return v[:, 1] * x_n[:, 0] - v[:, 0] * x_n[:, 1]
+
+
+def test_turns_are_detected_with_the_static_gyro_bias_removed(calibration):
+    """GIVEN an area scan (reversals up to 2.3 m from the operator) with a new turn-on gyro
+    bias the calibration does not hold (seed 3: 0.7 deg/s about z), WHEN the turns are
+    detected as the navigation does (the initial static's mean rate removed) and without that
+    correction, THEN the coil's true velocity across the heading at the detected turns --
+    which the turn ZUPT takes as zero -- is small and unbiased with it, and clearly larger
+    without it (measured over 5 seeds: 8.1 against 17.6 mm/s RMS)."""
+    from sweepmap.navigation.aiding.turns import turn_control
+    from sweepmap.navigation.run import prepare
+
+    s = nb.survey("area-scan", 3, duration_s=40.0)
+    prep = prepare(s, None, calibration, NavigationConfig())
+    assert abs(prep.rate_bias_b[2]) > 0.005  # rad/s: the GIVEN
+    fixed = _across_heading_velocity(s, prep.turns)
+    raw_rows = turn_control(prep.time, prep.gyro_b, prep.acc_b, prep.static, NavigationConfig())
+    raw = _across_heading_velocity(s, raw_rows.time)
+    assert len(fixed) > 8 and len(raw) > 8
+    rms_fixed, rms_raw = np.sqrt(np.mean(fixed**2)), np.sqrt(np.mean(raw**2))
+    assert rms_fixed < 0.012
+    assert abs(np.mean(fixed)) < 3.0 * rms_fixed / np.sqrt(len(fixed))
+    assert rms_fixed < 0.75 * rms_raw
+
+
 def test_bad_fix_is_rejected_and_logged(calibration):
     """GIVEN one marker fix 0.5 m off along the axis, WHEN navigated, THEN its rows fail the
     5-sigma gate (status 0, test ratio > 1), no reset follows, and the trajectory differs from

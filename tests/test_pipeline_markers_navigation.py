@@ -52,8 +52,10 @@ def test_given_a_pinpoint_session_when_processed_then_markers_aid_the_navigation
         e = traj.position_n[moving, :2] - tr.position_n[moving, :2]
         return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
-    assert rmse(nav.best) < 0.05
-    assert rmse(nav.best) < 0.2 * rmse(prior.best)
+    # measured: aided 20.4 mm, unaided 81 mm (228 mm before the turns were detected on the
+    # gyro less the static's mean rate; the aided was 25.0 mm then, under 0.2 x the prior)
+    assert rmse(nav.best) < 0.03
+    assert rmse(nav.best) < 0.3 * rmse(prior.best)
     fused = next(s for s in nav.sources if s.source == "marker_position")
     assert fused.n_fused >= len(det.fixes)  # two principal-axis rows per fix, most fused
 

@@ -409,7 +409,7 @@ class OnlineNavigator:
         if cfg.use_static:
             tables += list(static_control(static, t, gyro, self._rate_sd, cfg))
         if cfg.use_turn_zupt:
-            tables.append(turn_control(t, gyro, acc, static, cfg))
+            tables.append(turn_control(t, gyro, acc, static, cfg, self.prep_.rate_bias_b))
         if cfg.use_range:
             tables.append(range_control(self._range_data(t[0]), self.config.range_sensors, t, cfg))
         if cfg.use_magnetometer and self._has_mag:

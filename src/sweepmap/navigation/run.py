@@ -64,6 +64,9 @@ class Prepared:
     imu_repaired : tuple of (t_start, t_end, reason) -- IMU runs reconstructed.
     heading_referenced : bool -- the initial heading came from the compass (at the start or
         deferred); False: from ``initial_heading`` or unknown (pi).
+    rate_bias_b : (3,) rad/s -- the initial static's mean rate (zero without an initial
+        static), removed from the gyro before the sweep turns are detected
+        (:func:`~sweepmap.navigation.aiding.turns.turn_control`).
     """
 
     time: FloatArray
@@ -85,6 +88,7 @@ class Prepared:
     qx: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
     imu_repaired: tuple[tuple[float, float, str], ...] = ()
     heading_referenced: bool = True
+    rate_bias_b: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
 def noise_parameters(calibration: Calibration | None, config: NavigationConfig) -> NoiseParameters:
@@ -306,8 +310,10 @@ def prepare(
         )
         tables += [vel_rows, rate_rows]
     turns = np.zeros(0)
+    # the gyro's turn-on bias from the initial static (zero without one), for the turns
+    rate_bias_b = gyro_b[sl].mean(axis=0) if bool(static[sl].all()) else np.zeros(3)
     if config.use_turn_zupt:
-        turn_rows = turn_control(time, gyro_b, acc_b, static, config)
+        turn_rows = turn_control(time, gyro_b, acc_b, static, config, rate_bias_b)
         turns = turn_rows.time
         tables.append(turn_rows)
     # re-levelling after long IMU gaps (it needs the turns, and uses them whether or not
@@ -351,6 +357,7 @@ def prepare(
         qx,
         screen.repaired,
         heading_referenced,
+        rate_bias_b,
     )
 
 

@@ -128,11 +128,25 @@ def turn_control(
     acc_b: FloatArray,
     static: NDArray[np.bool_],
     config: NavigationConfig,
+    rate_bias_b: FloatArray | None = None,
 ) -> Rows:
-    """One row per detected turn (outside static periods), fused at the nearest epoch."""
+    """One row per detected turn (outside static periods), fused at the nearest epoch.
+
+    ``rate_bias_b`` (3,) rad/s, body axes: the gyroscope's bias as the session's initial
+    static measured it (its mean rate), removed before the reversals are detected. A bias
+    ``b`` moves the detected zero of the heading rate by ``b / psi''``, where the coil moves
+    across the heading at ``r b`` (``r`` the distance from the pivot). The turn-on bias is
+    ~0.3 deg/s on an ADIS16405, which a calibration made on another day does not hold.
+    Measured against the simulator's truth (5 seeds, 60 s, calibrated device), the coil
+    velocity across the heading at the detected turns was:
+    pinpoint 8.3 mm/s RMS (mean 1.5) without it, 5.7 (-0.4) with it;
+    area-scan (r up to 2.3 m) 17.6 mm/s (mean 10.9) without it, 8.1 (0.0) with it.
+    None: no correction.
+    """
     from sweepmap.navigation.aiding.rows import nearest_epoch
 
-    tc = detect_turns(time, gyro_b, acc_b, config)
+    rate_b = gyro_b if rate_bias_b is None else gyro_b - np.asarray(rate_bias_b, float)
+    tc = detect_turns(time, rate_b, acc_b, config)
     period = 2.0 * float(np.median(np.diff(tc))) if len(tc) >= 5 else config.turn_tilt_window_s
     tilt_window = float(np.clip(period, 1.0, 8.0)) if len(tc) >= 5 else period
     epoch = nearest_epoch(time, tc) if len(tc) else np.zeros(0, np.int64)
