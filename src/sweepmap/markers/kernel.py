@@ -28,6 +28,54 @@ GRID_CHANNELS = 8
 
 
 @numba.njit(cache=True, nogil=True)
+def _weigh(
+    p: Any, w0: float, w1: float, w2: float, w3: float, w4: float, w5: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """A node's trace ``P_xx + P_yy + P_zz`` and its ``n.P.n`` form (``w`` = the products'
+    weights ``n_x^2, n_y^2, n_z^2, 2 n_x n_y, 2 n_x n_z, 2 n_y n_z``)."""
+    return (
+        p[0] + p[1] + p[2],
+        w0 * p[0] + w1 * p[1] + w2 * p[2] + w3 * p[3] + w4 * p[4] + w5 * p[5],
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _trilinear(
+    a000: float,
+    a100: float,
+    a010: float,
+    a110: float,
+    a001: float,
+    a101: float,
+    a011: float,
+    a111: float,
+    wx: float,
+    wy: float,
+    wz: float,
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Trilinear value at the cell fractions ``(wx, wy, wz)`` of the corners ``a_xyz`` and its
+    derivatives along x, y, z in grid units."""
+    b00 = a000 + wx * (a100 - a000)
+    b10 = a010 + wx * (a110 - a010)
+    b01 = a001 + wx * (a101 - a001)
+    b11 = a011 + wx * (a111 - a011)
+    c0 = b00 + wy * (b10 - b00)
+    c1 = b01 + wy * (b11 - b01)
+    e00 = a100 - a000
+    e10 = a110 - a010
+    e01 = a101 - a001
+    e11 = a111 - a011
+    f0 = e00 + wy * (e10 - e00)
+    f1 = e01 + wy * (e11 - e01)
+    return (
+        c0 + wz * (c1 - c0),
+        f0 + wz * (f1 - f0),
+        (b10 - b00) + wz * ((b11 - b01) - (b10 - b00)),
+        c1 - c0,
+    )
+
+
+@numba.njit(cache=True, nogil=True)
 def _coupling(
     tau: Any,
     v: float,
@@ -87,13 +135,9 @@ def _coupling(
                 a101 = prod[ix + 1, iy, iz + 1, c]
                 a011 = prod[ix, iy + 1, iz + 1, c]
                 a111 = prod[ix + 1, iy + 1, iz + 1, c]
-                b00 = a000 + wx * (a100 - a000)
-                b10 = a010 + wx * (a110 - a010)
-                b01 = a001 + wx * (a101 - a001)
-                b11 = a011 + wx * (a111 - a011)
-                c0 = b00 + wy * (b10 - b00)
-                c1 = b01 + wy * (b11 - b01)
-                val = c0 + wz * (c1 - c0)
+                # each product interpolated, then weighted (the pose-driven kernel weights the
+                # corners first; tests/test_markers_kernel.py checks that the two agree)
+                val = _trilinear(a000, a100, a010, a110, a001, a101, a011, a111, wx, wy, wz)[0]
                 if c == 0:
                     tr += val
                     nn += n0 * n0 * val
@@ -152,54 +196,6 @@ def grid_imprint(
 # --------------------------------------------------------------------------------------------
 # Pose-driven model (the motion-prior path, :mod:`sweepmap.markers.motion`)
 # --------------------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True, nogil=True)
-def _weigh(
-    p: Any, w0: float, w1: float, w2: float, w3: float, w4: float, w5: float
-) -> tuple[float, float]:  # pragma: no cover - compiled
-    """A node's trace ``P_xx + P_yy + P_zz`` and its ``n.P.n`` form (``w`` = the products'
-    weights ``n_x^2, n_y^2, n_z^2, 2 n_x n_y, 2 n_x n_z, 2 n_y n_z``)."""
-    return (
-        p[0] + p[1] + p[2],
-        w0 * p[0] + w1 * p[1] + w2 * p[2] + w3 * p[3] + w4 * p[4] + w5 * p[5],
-    )
-
-
-@numba.njit(cache=True, nogil=True)
-def _trilinear(
-    a000: float,
-    a100: float,
-    a010: float,
-    a110: float,
-    a001: float,
-    a101: float,
-    a011: float,
-    a111: float,
-    wx: float,
-    wy: float,
-    wz: float,
-) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
-    """Trilinear value at the cell fractions ``(wx, wy, wz)`` of the corners ``a_xyz`` and its
-    derivatives along x, y, z in grid units."""
-    b00 = a000 + wx * (a100 - a000)
-    b10 = a010 + wx * (a110 - a010)
-    b01 = a001 + wx * (a101 - a001)
-    b11 = a011 + wx * (a111 - a011)
-    c0 = b00 + wy * (b10 - b00)
-    c1 = b01 + wy * (b11 - b01)
-    e00 = a100 - a000
-    e10 = a110 - a010
-    e01 = a101 - a001
-    e11 = a111 - a011
-    f0 = e00 + wy * (e10 - e00)
-    f1 = e01 + wy * (e11 - e01)
-    return (
-        c0 + wz * (c1 - c0),
-        f0 + wz * (f1 - f0),
-        (b10 - b00) + wz * ((b11 - b01) - (b10 - b00)),
-        c1 - c0,
-    )
 
 
 @numba.njit(cache=True, nogil=True)
