@@ -554,7 +554,7 @@ def _detect_once(
         fits = []
         mirrors: list[tuple[str, Any]] = []
         for mid, recs, lat0, pos0 in hyps:
-            # recs: (rss, theta, h, m) per lateral start, in the order of ``l_starts``
+            # recs: (rss, theta, cov, m) per lateral start, in the order of ``l_starts``
             best_fit = None
             per_sign: dict[int, Any] = {}
             for rss_k, theta_k, cov_k, m_k in recs:

@@ -216,6 +216,10 @@ def prepare(
         sl = slice(0, max(2, round(fs)))
     acc_mean = acc_b[sl].mean(axis=0)
     n_mean = sl.stop - sl.start
+    # the gyro's turn-on bias: the initial static's mean rate (zero when the session starts
+    # moving); for the deferred heading and the sweep turns
+    at_rest = bool(static[sl].all())
+    rate_bias_b = gyro_b[sl].mean(axis=0) if at_rest else np.zeros(3)
     calibrated = calibration is not None
     acc_bias_sd = config.acc_bias_sd * (1.0 if calibrated else 2.0)
     gyro_bias_sd = config.gyro_bias_sd * (1.0 if calibrated else 2.0)
@@ -250,12 +254,10 @@ def prepare(
             # the compass did not read at the start: the heading of the first half sweep it
             # reads undisturbed, carried back with the gyro (bias: the static mean, whose
             # residual drifts by the bias instability; else the turn-on bias sd)
-            at_rest = bool(static[sl].all())
-            b0 = gyro_b[sl].mean(axis=0) if at_rest else np.zeros(3)
             drift = float(np.max(noise.gyro_bias_instability)) if at_rest else gyro_bias_sd
             found = deferred_heading(
                 time,
-                gyro_b - b0,
+                gyro_b - rate_bias_b,
                 acc_b,
                 mag_b,
                 field_n,
@@ -310,8 +312,6 @@ def prepare(
         )
         tables += [vel_rows, rate_rows]
     turns = np.zeros(0)
-    # the gyro's turn-on bias from the initial static (zero without one), for the turns
-    rate_bias_b = gyro_b[sl].mean(axis=0) if bool(static[sl].all()) else np.zeros(3)
     if config.use_turn_zupt:
         turn_rows = turn_control(time, gyro_b, acc_b, static, config, rate_bias_b)
         turns = turn_rows.time
