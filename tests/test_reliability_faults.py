@@ -317,7 +317,7 @@ OPEN: dict[str, tuple[tuple[FaultSpec, ...], str]] = {
         (FaultSpec("accelerometer", "wrong", 20.0, 20.0, value=0.3),),
         "a 30 mg jump is far outside the bias model: the unaided prior is wrong inside it, so "
         "the marker stage finds 1 fix in its 20 s, the turn ZUPTs stay rejected (test ratio "
-        "about 3) and the filter drifts by metres; within 3 sigma on 53 % (seed 5)",
+        "about 3) and the filter drifts by metres; within 3 sigma on 56.5 % (seed 5)",
     ),
 }
 
